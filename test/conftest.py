@@ -1,0 +1,132 @@
+"""Shared test fixtures.
+
+* ``real_data``: the authors' dataset folder from ``T2A_DATA``; tests skip, saying so,
+  when it is absent.
+* ROS: the whole test session runs on its own ``ROS_DOMAIN_ID`` with localhost-only
+  discovery, set in ``os.environ`` before anything starts, so every node process a test
+  launches (``python -m ...``) inherits it and parallel runs never hear each other.
+  ``ros_node`` is an rclpy node inside the test process; ``launch`` starts a node
+  module as a real child process and stops it (SIGINT, then SIGKILL) afterwards.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+# -- isolation: decided at import time, before any rclpy context exists ------------------
+_DOMAIN = os.environ.get("T2A_TEST_DOMAIN_ID") or str(random.Random(os.getpid() ^ int(time.time())).randint(1, 100))
+os.environ["ROS_DOMAIN_ID"] = _DOMAIN
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.pop("ROS_LOCALHOST_ONLY", None)  # deprecated in Jazzy; the range above replaces it
+os.environ.setdefault("PYTHONUNBUFFERED", "1")
+
+
+@pytest.fixture(scope="session")
+def real_data() -> Path:
+    d = os.environ.get("T2A_DATA")
+    if not d:
+        pytest.skip("T2A_DATA is not set: the authors' Text2Action dataset is not on this machine")
+    p = Path(d)
+    if not (p / "pose").is_dir():
+        pytest.skip(f"T2A_DATA={d} has no pose/ folder")
+    return p
+
+
+@pytest.fixture(scope="session")
+def ros_domain() -> int:
+    return int(os.environ["ROS_DOMAIN_ID"])
+
+
+@pytest.fixture(scope="session")
+def _rclpy_session(ros_domain):
+    import rclpy
+
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
+
+
+@pytest.fixture
+def ros_node(_rclpy_session, request):
+    """An rclpy node in the test process, with its own single-threaded executor."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    name = "test_" + "".join(ch if ch.isalnum() else "_" for ch in request.node.name)[:50]
+    node = Node(name)
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    node.executor_ = ex
+    yield node
+    ex.remove_node(node)
+    node.destroy_node()
+
+
+def spin_until(node, predicate, timeout: float) -> bool:
+    """Spin ``node``'s executor until ``predicate()`` is true or ``timeout`` seconds pass."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        node.executor_.spin_once(timeout_sec=0.02)
+    return bool(predicate())
+
+
+class NodeProcess:
+    """A ``python -m module`` child process with its output in a log file."""
+
+    def __init__(self, module: str, args: list[str], log_path: Path, env: dict | None = None):
+        self.module = module
+        self.log_path = log_path
+        self._log = open(log_path, "wb")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", module, *args], stdout=self._log, stderr=subprocess.STDOUT,
+            env={**os.environ, **(env or {})}, cwd=str(REPO), start_new_session=True,
+        )
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def output(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors="replace")
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, sig=signal.SIGINT, timeout: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(5)
+        self._log.close()
+        return self.proc.returncode
+
+
+@pytest.fixture
+def launch(tmp_path):
+    """``launch("t2a_ros.bridge_node", "--ros-args", ...)`` starts a node process."""
+    started: list[NodeProcess] = []
+
+    def _launch(module: str, *args: str, env: dict | None = None) -> NodeProcess:
+        p = NodeProcess(module, list(args), tmp_path / f"{module.replace('.', '_')}_{len(started)}.log", env)
+        started.append(p)
+        return p
+
+    yield _launch
+    for p in started:
+        p.stop()
