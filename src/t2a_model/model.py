@@ -1,0 +1,228 @@
+"""The Text2Action networks (Ahn et al., ICRA 2018, Sec. III), one module per concept.
+
+Shapes: B batch, T_i words, T_o = 32 frames, n = 256 hidden units, n_e word-embedding
+size, n_x = 24 pose values, n_z = 16 noise values.
+
+Where the paper writes a sum of several matrix products plus a bias
+(e.g. Eq. 11, x'_t = W_x' x_{t-1} + U_x' c_t + H_x' z_t + b_x'), the code uses one
+``nn.Linear`` over the concatenated inputs: the same function with the matrices stacked
+side by side, and one kernel call instead of three.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+import torch.nn.functional as F
+
+
+@dataclass
+class T2AConfig:
+    n_e: int = 64  #: word-embedding size (V from FastText)
+    n_e_proj: int = 128  #: size of e'_t = W_e' e_t + b_e' (Eq. 2)
+    n: int = 256  #: LSTM hidden size of E, G and D
+    n_x: int = 24  #: pose vector size
+    n_x_proj: int = 256  #: size of x'_t (Eq. 11)
+    n_z: int = 16  #: noise per frame
+    T_o: int = 32  #: output frames (3.2 s at 10 fps)
+    max_words: int = 40  #: longest accepted sentence, in tokens
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "T2AConfig":
+        return cls(**{k: v for k, v in d.items() if k in cls.__dataclass_fields__})
+
+
+class TextEncoder(nn.Module):
+    """E: an LSTM over e'_t = W_e' e_t + b_e' (Eqs. 2-7); returns its states h_1..h_Ti."""
+
+    def __init__(self, cfg: T2AConfig):
+        super().__init__()
+        self.W_e = nn.Linear(cfg.n_e, cfg.n_e_proj)  # Eq. 2
+        self.lstm = nn.LSTM(cfg.n_e_proj, cfg.n, batch_first=True)  # Eqs. 3-7
+
+    def forward(self, e: torch.Tensor) -> torch.Tensor:
+        """e: (B, T_i, n_e) -> h: (B, T_i, n). Padding follows the words, so it cannot
+        change the states of real words; the attention masks it out."""
+        h, _ = self.lstm(self.W_e(e))
+        return h
+
+
+class Attention(nn.Module):
+    """Eqs. 8-10: beta_ti = v_a^T tanh(W_a g_{t-1} + U_a h_i + b_a), alpha = softmax(beta),
+    c_t = sum_i alpha_ti h_i; padded positions get alpha = 0."""
+
+    def __init__(self, n_query: int, n_key: int, n_att: int):
+        super().__init__()
+        self.W_a = nn.Linear(n_query, n_att)  # W_a and b_a
+        self.U_a = nn.Linear(n_key, n_att, bias=False)
+        self.v_a = nn.Linear(n_att, 1, bias=False)
+
+    def keys(self, h: torch.Tensor) -> torch.Tensor:
+        """U_a h_i, computed once per sequence: (B, T_i, n_att)."""
+        return self.U_a(h)
+
+    def forward(self, g_prev, h, Uh, mask):
+        """g_prev (B, n_query), h (B, T_i, n_key), Uh (B, T_i, n_att), mask (B, T_i) bool."""
+        beta = self.v_a(torch.tanh(Uh + self.W_a(g_prev).unsqueeze(1))).squeeze(-1)  # Eq. 8
+        beta = beta.masked_fill(~mask, float("-inf"))
+        alpha = torch.softmax(beta, dim=-1)  # Eq. 9
+        c = torch.bmm(alpha.unsqueeze(1), h).squeeze(1)  # Eq. 10
+        return c, alpha
+
+
+class GeneratorCell(nn.Module):
+    """The paper's modified LSTM cell (Eqs. 11-16).
+
+    x'_t = W_x' x_{t-1} + U_x' c_t + H_x' z_t + b_x'                     (Eq. 11)
+    o'_t, f'_t, i'_t = sigma(W x'_t + U g_{t-1} + b)                      (Eqs. 12-14)
+    C'_t = f'_t * C'_{t-1} + i'_t * tanh(W_C x'_t + U_C g_{t-1} + b_C)    (Eq. 15)
+    g_t = W_g (o'_t * C'_t) + U_g c_t + H_s z_t + b_g                     (Eq. 16)
+
+    With ``n_z = 0`` this is the discriminator's cell (w_t = 0 in place of z).
+    """
+
+    def __init__(self, n_x: int, n_c: int, n_z: int, n_x_proj: int, n: int):
+        super().__init__()
+        self.n, self.n_z = n, n_z
+        self.x_proj = nn.Linear(n_x + n_c + n_z, n_x_proj)  # [W_x' U_x' H_x'], b_x' (Eq. 11)
+        self.gates = nn.Linear(n_x_proj + n, 4 * n)  # o', f', i', C~ (Eqs. 12-15)
+        self.out = nn.Linear(n + n_c + n_z, n)  # [W_g U_g H_s], b_g (Eq. 16)
+
+    def forward(self, x_prev, c, z, g_prev, C_prev):
+        xz = (x_prev, c) if z is None else (x_prev, c, z)
+        x_p = self.x_proj(torch.cat(xz, dim=-1))
+        o, f, i, cand = self.gates(torch.cat((x_p, g_prev), dim=-1)).chunk(4, dim=-1)
+        C = torch.sigmoid(f) * C_prev + torch.sigmoid(i) * torch.tanh(cand)
+        oc = torch.sigmoid(o) * C
+        g = self.out(torch.cat((oc, c) if z is None else (oc, c, z), dim=-1))
+        return g, C
+
+
+class Generator(nn.Module):
+    """G: attention decoder producing x_1..x_To from x_0, the text states and z (Eqs. 8-17).
+
+    In stage 1 the same module is the autoencoder's text-to-action decoder, fed z = 0.
+    """
+
+    def __init__(self, cfg: T2AConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.attention = Attention(cfg.n, cfg.n, cfg.n)
+        self.cell = GeneratorCell(cfg.n_x, cfg.n, cfg.n_z, cfg.n_x_proj, cfg.n)
+        self.W_x = nn.Linear(cfg.n, cfg.n_x)  # Eq. 17: x_t = W_x g_t + b_x
+        self.register_buffer("x0", torch.zeros(cfg.n_x))  # the paper's x_0: mean first pose
+
+    def forward(self, h: torch.Tensor, mask: torch.Tensor, z: torch.Tensor | None = None) -> torch.Tensor:
+        """h (B, T_i, n), mask (B, T_i), z (B, T_o, n_z) or None for zeros -> x (B, T_o, n_x)."""
+        B, n = h.shape[0], self.cfg.n
+        if z is None:
+            z = h.new_zeros(B, self.cfg.T_o, self.cfg.n_z)
+        Uh = self.attention.keys(h)
+        g = h.new_zeros(B, n)
+        C = h.new_zeros(B, n)
+        x = self.x0.expand(B, -1)
+        out = []
+        for t in range(self.cfg.T_o):
+            c, _ = self.attention(g, h, Uh, mask)
+            g, C = self.cell(x, c, z[:, t], g, C)
+            x = self.W_x(g)
+            out.append(x)
+        return torch.stack(out, dim=1)
+
+
+class Discriminator(nn.Module):
+    """D: the same attention decoder run over a real or generated action, w_t = 0 in place
+    of z; D = sigma(W_d d_To + b_d). Returns the logit (apply sigmoid for D)."""
+
+    def __init__(self, cfg: T2AConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.attention = Attention(cfg.n, cfg.n, cfg.n)
+        self.cell = GeneratorCell(cfg.n_x, cfg.n, 0, cfg.n_x_proj, cfg.n)
+        self.W_d = nn.Linear(cfg.n, 1)
+
+    def forward(self, x: torch.Tensor, h: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """x (B, T_o, n_x), h (B, T_i, n), mask (B, T_i) -> logits (B,)."""
+        B, n = x.shape[0], self.cfg.n
+        Uh = self.attention.keys(h)
+        d = h.new_zeros(B, n)
+        C = h.new_zeros(B, n)
+        for t in range(x.shape[1]):
+            c, _ = self.attention(d, h, Uh, mask)
+            d, C = self.cell(x[:, t], c, None, d, C)
+        return self.W_d(d).squeeze(-1)
+
+
+class ActionToText(nn.Module):
+    """Stage 1's action-to-text decoder (Fig. 8): an LSTM encodes the action, an attention
+    decoder reconstructs the word embeddings e'_1..e'_Ti (teacher-forced on e_{t-1})."""
+
+    def __init__(self, cfg: T2AConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.encoder = nn.LSTM(cfg.n_x, cfg.n, batch_first=True)
+        self.attention = Attention(cfg.n, cfg.n, cfg.n)
+        self.cell = nn.LSTMCell(cfg.n_e + cfg.n, cfg.n)
+        self.W_o = nn.Linear(cfg.n, cfg.n_e)
+
+    def forward(self, x: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
+        """x (B, T_o, n_x), e (B, T_i, n_e) -> e_hat (B, T_i, n_e)."""
+        a, _ = self.encoder(x)
+        Ua = self.attention.keys(a)
+        amask = torch.ones(a.shape[:2], dtype=torch.bool, device=a.device)
+        B, n = x.shape[0], self.cfg.n
+        s = x.new_zeros(B, n)
+        m = x.new_zeros(B, n)
+        prev = x.new_zeros(B, self.cfg.n_e)
+        out = []
+        for t in range(e.shape[1]):
+            c, _ = self.attention(s, a, Ua, amask)
+            s, m = self.cell(torch.cat((prev, c), dim=-1), (s, m))
+            out.append(self.W_o(s))
+            prev = e[:, t]
+        return torch.stack(out, dim=1)
+
+
+class Autoencoder(nn.Module):
+    """Stage 1 (Fig. 8): text -> action (E, then G fed z = 0) -> text."""
+
+    def __init__(self, cfg: T2AConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.E = TextEncoder(cfg)
+        self.G = Generator(cfg)
+        self.A2T = ActionToText(cfg)
+
+    def forward(self, e, mask):
+        h = self.E(e)
+        x_hat = self.G(h, mask)
+        e_hat = self.A2T(x_hat, e)
+        return x_hat, e_hat
+
+
+def autoencoder_loss(x, x_hat, e, e_hat, mask, a1: float = 1.0, a2: float = 5.0):
+    """L_a = a1/T_o sum_t ||x_t - x^_t||^2 + a2/T_i sum_t ||e_t - e'_t||^2, batch mean.
+
+    Returns (L_a, action term, text term); padded words do not count.
+    """
+    l_x = ((x - x_hat) ** 2).sum(-1).mean(-1)  # (B,)
+    m = mask.float()
+    l_e = (((e - e_hat) ** 2).sum(-1) * m).sum(-1) / m.sum(-1).clamp_min(1)
+    l_x, l_e = l_x.mean(), l_e.mean()
+    return a1 * l_x + a2 * l_e, l_x, l_e
+
+
+def discriminator_loss(real_logit, fake_logit):
+    """-V(D, G) of Eq. 1: -[log D(x, c) + log(1 - D(G(z, c), c))]."""
+    return (F.binary_cross_entropy_with_logits(real_logit, torch.ones_like(real_logit))
+            + F.binary_cross_entropy_with_logits(fake_logit, torch.zeros_like(fake_logit)))
+
+
+def generator_loss(fake_logit):
+    """The non-saturating generator loss: maximise log D(G(z, c), c)."""
+    return F.binary_cross_entropy_with_logits(fake_logit, torch.ones_like(fake_logit))

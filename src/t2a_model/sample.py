@@ -1,0 +1,122 @@
+"""Sampling API: ``Text2Action.load().generate("a woman drinks a coffee")``.
+
+The shipped models live in the repository's ``models/`` folder (or ``$T2A_MODELS``):
+
+* ``t2a_gan``: the Text2Action GAN (stage 2), the default;
+* ``t2a_baseline``: the stage-1 text-to-action network trained on likelihood alone
+  (the Plappert et al.-style sequence-to-sequence baseline the paper compares with); it
+  ignores z, so all its samples of one sentence are the same.
+"""
+
+from __future__ import annotations
+
+import os
+import unicodedata
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from .checkpoint import load_model_dir
+from .pose import normalize_pose
+
+MAX_CHARS = 1000
+MODEL_NAMES = {"gan": "t2a_gan", "baseline": "t2a_baseline"}
+
+
+def models_dir() -> Path:
+    """``$T2A_MODELS`` if set, else the repository's ``models/`` folder."""
+    env = os.environ.get("T2A_MODELS")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / "models"
+
+
+def check_sentence(sentence) -> str:
+    """The sentence with white space folded; ValueError naming the problem otherwise."""
+    if not isinstance(sentence, str):
+        raise ValueError(f"sentence must be a string, got {type(sentence).__name__}")
+    if len(sentence) > MAX_CHARS:
+        raise ValueError(f"sentence is {len(sentence)} characters long; the limit is {MAX_CHARS}")
+    bad = sorted({f"U+{ord(ch):04X}" for ch in sentence
+                  if unicodedata.category(ch) in ("Cc", "Cf", "Cs", "Co") and ch not in "\t\n\r"})
+    if bad:
+        raise ValueError(f"sentence contains control characters ({', '.join(bad[:5])})")
+    folded = " ".join(sentence.split())
+    if not folded:
+        raise ValueError("sentence is empty or blank")
+    return folded
+
+
+@dataclass
+class Generation:
+    """What :meth:`Text2Action.generate_with_info` returns."""
+
+    actions: np.ndarray  #: (num_samples, 32, 24) or (len, num_samples, 32, 24) float32
+    tokens: list[list[str]] = field(default_factory=list)
+    oov: list[list[str]] = field(default_factory=list)  #: words embedded from sub-words only
+
+
+class Text2Action:
+    """A loaded text-to-action model (GAN or baseline) ready to sample."""
+
+    def __init__(self, path: Path, device: str = "cpu"):
+        self.path = Path(path)
+        self.device = torch.device(device)
+        self.cfg, self.E, self.G, self.embedding, self.meta = load_model_dir(self.path, self.device)
+        self.kind = self.meta.get("kind", "gan")
+
+    @classmethod
+    def load(cls, path: str | os.PathLike | None = None, device: str = "cpu") -> "Text2Action":
+        """``None`` or ``"gan"``: the shipped GAN; ``"baseline"``: the shipped baseline; else a folder."""
+        if path is None:
+            path = "gan"
+        if isinstance(path, str) and path in MODEL_NAMES:
+            path = models_dir() / MODEL_NAMES[path]
+        return cls(Path(path), device)
+
+    def encode(self, sentence: str) -> tuple[np.ndarray, list[str], list[str]]:
+        """Embeddings (T_i, n_e), tokens and OOV tokens; ValueError for unusable sentences."""
+        s = check_sentence(sentence)
+        e, tokens, oov = self.embedding.embed(s)
+        if len(tokens) > self.cfg.max_words:
+            raise ValueError(f"sentence has {len(tokens)} words; the limit is {self.cfg.max_words}")
+        if len(e) == 0:
+            raise ValueError(f"sentence {s!r} has no usable word (letters or digits)")
+        return e, tokens, oov
+
+    @torch.inference_mode()
+    def generate_with_info(self, sentence: str | Sequence[str], num_samples: int = 1, seed: int | None = None) -> Generation:
+        single = isinstance(sentence, str)
+        sentences = [sentence] if single else list(sentence)
+        if not sentences:
+            raise ValueError("no sentences given")
+        if not isinstance(num_samples, (int, np.integer)) or num_samples < 1 or num_samples > 1024:
+            raise ValueError(f"num_samples must be an integer from 1 to 1024, got {num_samples!r}")
+        encoded = [self.encode(s) for s in sentences]
+        L = max(len(e) for e, _, _ in encoded)
+        e = np.zeros((len(encoded), L, self.cfg.n_e), np.float32)
+        mask = np.zeros((len(encoded), L), bool)
+        for i, (ei, _, _) in enumerate(encoded):
+            e[i, :len(ei)] = ei
+            mask[i, :len(ei)] = True
+        e_t = torch.from_numpy(e).to(self.device).repeat_interleave(num_samples, 0)
+        m_t = torch.from_numpy(mask).to(self.device).repeat_interleave(num_samples, 0)
+        shape = (len(sentences) * num_samples, self.cfg.T_o, self.cfg.n_z)
+        if self.kind == "baseline":
+            z = None  # the likelihood baseline was trained, and is used, with z = 0
+        elif seed is None:
+            z = torch.randn(shape)
+        else:
+            z = torch.randn(shape, generator=torch.Generator().manual_seed(int(seed)))
+        x = self.G(self.E(e_t), m_t, None if z is None else z.to(self.device))
+        actions = normalize_pose(x.float().cpu().numpy()).astype(np.float32)
+        actions = actions.reshape(len(sentences), num_samples, self.cfg.T_o, self.cfg.n_x)
+        return Generation(actions[0] if single else actions, [t for _, t, _ in encoded], [o for _, _, o in encoded])
+
+    def generate(self, sentence: str | Sequence[str], num_samples: int = 1, seed: int | None = None) -> np.ndarray:
+        """(num_samples, 32, 24) float32 actions for a sentence; (len, num_samples, 32, 24) for a list.
+
+        Bone vectors are unit length; the same seed gives the same actions.
+        """
+        return self.generate_with_info(sentence, num_samples, seed).actions
