@@ -1,0 +1,664 @@
+"""A simulated Baxter in pybullet that executes joint trajectories like ros2_control's
+joint_trajectory_controller. No ROS.
+
+* pybullet in DIRECT mode (``gui=True`` opens a window), Baxter from the installed
+  example-robot-data URDF, fixed base, gravity, a fixed physics step (1 kHz by default).
+* Every movable joint (19: head_pan, 2 x 7 arm joints, 4 gripper fingers) runs a pybullet
+  position motor whose force is the URDF effort limit and whose speed is the URDF velocity
+  limit (head_pan's URDF says 10000 rad/s; it is capped at :data:`HEAD_PAN_MAX_VELOCITY`).
+* Gravity compensation: the real Baxter's joint controllers compensate gravity and its
+  shoulders (s1) carry springs. With the arms stretched out, s1 needs 56.4 N m just to hold
+  its arm, more than its 50 N m effort limit, so without compensation the arm sags by
+  0.6 rad. The simulator therefore adds the gravity torque g(q) (pybullet's inverse
+  dynamics) as a feedforward on top of the motors; the motors' own torque stays limited to
+  the URDF effort. ``gravity_compensation=False`` turns it off.
+* Trajectories: cubic Hermite interpolation between points when velocities are given,
+  linear otherwise; the first segment starts from the current setpoint (position and
+  velocity), so a new trajectory replaces a running one without a jump; a first point at
+  ``time_from_start`` 0 is taken as is (as the controller does). Joints not named in a
+  trajectory hold their setpoint. The last point is held when the trajectory ends.
+* :func:`validate_trajectory` checks a trajectory before anything moves; it raises
+  :class:`TrajectoryError` (a ``ValueError``) naming the problem.
+
+Units: rad, rad/s, N m for the revolute joints; m, m/s, N for the fingers; seconds.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+import pybullet as p
+
+from .robot import JointLimits, arm_joint_names, joint_limits
+from .trajectory import Trajectory
+from .urdf import resolved_urdf_path
+
+#: head_pan's URDF velocity limit is 10000 rad/s; the motor is capped at this instead.
+HEAD_PAN_MAX_VELOCITY = 2.0  # rad/s
+DEFAULT_TIME_STEP = 1.0 / 1000.0  # s
+#: pybullet position-motor gains (its ``positionGain`` / ``velocityGain``), tuned for tracking.
+POSITION_GAIN = 0.5
+VELOCITY_GAIN = 1.0
+GRAVITY = 9.81  # m/s^2
+
+_ARM = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
+#: Named start poses: arm joint angles (rad) for s0 s1 e0 e1 w0 w1 w2, per arm.
+NAMED_POSES: dict[str, dict[str, tuple[float, ...]]] = {
+    # all zeros: both arms stretched out sideways
+    "zero": {"right": (0.0,) * 7, "left": (0.0,) * 7},
+    # baxter_interface's move_to_neutral()
+    "neutral": {"right": (0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0), "left": (0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0)},
+    # baxter_tools' tuck_arms.py
+    "tucked": {"right": (1.0, -2.07, -3.0, 2.55, 0.0, 0.01, 0.0), "left": (-1.0, -2.07, 3.0, 2.55, 0.0, 0.01, 0.0)},
+}
+
+
+class TrajectoryError(ValueError):
+    """A trajectory that cannot be executed; the message names the problem."""
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def validate_trajectory(joint_names: Sequence[str], positions, velocities, times,
+                        limits: JointLimits | None = None, info: dict | None = None) -> Trajectory:
+    """Check a trajectory against Baxter's joints and limits; return it as a :class:`Trajectory`.
+
+    ``positions``: N points of J values (rad or m), ``velocities``: N points of J values or
+    empty / None (not given: linear interpolation), ``times``: N ``time_from_start`` values
+    in seconds, strictly increasing and >= 0. Raises :class:`TrajectoryError` on unknown or
+    duplicate joint names, arrays of mismatched length, non-increasing or negative times,
+    NaN or inf, and positions outside the URDF limits.
+    """
+    limits = limits or joint_limits()
+    names = tuple(str(n) for n in joint_names)
+    if not names:
+        raise TrajectoryError("trajectory names no joints")
+    unknown = [n for n in names if n not in limits.names]
+    if unknown:
+        raise TrajectoryError(f"unknown joint name(s) {unknown}; Baxter's joints are {list(limits.names)}")
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise TrajectoryError(f"duplicate joint name(s) {dup}")
+    J = len(names)
+
+    times_a = _float_array(times, "time_from_start")
+    if times_a.ndim != 1:
+        raise TrajectoryError(f"time_from_start must be one value per point, got shape {times_a.shape}")
+    N = len(times_a)
+    if N == 0:
+        raise TrajectoryError("trajectory has no points")
+    pos = _points(positions, N, J, "positions")
+    if pos is None:
+        raise TrajectoryError("every point needs positions")
+    vel = _points(velocities, N, J, "velocities")
+
+    if not np.all(np.isfinite(times_a)):
+        raise TrajectoryError(f"time_from_start has NaN or inf at point(s) {np.flatnonzero(~np.isfinite(times_a)).tolist()}")
+    for what, arr in (("positions", pos), ("velocities", vel)):
+        if arr is not None and not np.all(np.isfinite(arr)):
+            k, j = np.argwhere(~np.isfinite(arr))[0]
+            raise TrajectoryError(f"{what} has NaN or inf (point {k}, joint {names[j]})")
+    if times_a[0] < 0:
+        raise TrajectoryError(f"time_from_start must be >= 0, point 0 has {times_a[0]:.6g} s")
+    bad = np.flatnonzero(np.diff(times_a) <= 0)
+    if len(bad):
+        k = int(bad[0]) + 1
+        raise TrajectoryError(
+            f"time_from_start must be strictly increasing: point {k} at {times_a[k]:.6g} s "
+            f"does not come after point {k - 1} at {times_a[k - 1]:.6g} s"
+        )
+    sub = limits.subset(names)
+    tol = 1e-9
+    below = pos < sub.lower - tol
+    above = pos > sub.upper + tol
+    if below.any() or above.any():
+        k, j = np.argwhere(below | above)[0]
+        raise TrajectoryError(
+            f"position of {names[j]} at point {k} is {pos[k, j]:.6g}, outside its URDF limits "
+            f"[{sub.lower[j]:.6g}, {sub.upper[j]:.6g}]"
+        )
+    return Trajectory(names, pos, vel if vel is not None else np.zeros((0, J)), times_a, dict(info or {}))
+
+
+def _float_array(x, what: str) -> np.ndarray:
+    try:
+        return np.asarray(x, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise TrajectoryError(f"{what} must be numbers ({exc})") from None
+
+
+def _points(x, N: int, J: int, what: str) -> np.ndarray | None:
+    """(N, J) array from N rows of J values; None when no row has values ("not given")."""
+    if x is None:
+        return None
+    rows = [np.asarray(r, dtype=float).reshape(-1) for r in x] if not isinstance(x, np.ndarray) else None
+    if rows is None:
+        arr = _float_array(x, what)
+        if arr.size == 0:
+            return None
+        if arr.ndim != 2:
+            raise TrajectoryError(f"{what} must be N points x J joints, got shape {arr.shape}")
+        rows = list(arr)
+    sizes = [len(r) for r in rows]
+    if len(rows) == 0 or all(s == 0 for s in sizes):
+        return None
+    if len(rows) != N:
+        raise TrajectoryError(f"{what} has {len(rows)} points but time_from_start has {N}")
+    for k, s in enumerate(sizes):
+        if s != J:
+            raise TrajectoryError(f"{what} of point {k} has {s} values for {J} joint names")
+    return np.stack(rows)
+
+
+def has_velocities(traj: Trajectory) -> bool:
+    return traj.velocities is not None and np.size(traj.velocities) > 0
+
+
+# --------------------------------------------------------------------------- interpolation
+
+
+@dataclass
+class _Plan:
+    """A validated trajectory anchored in sim time, with the start state as its knot 0."""
+
+    id: int
+    traj: Trajectory
+    idx: np.ndarray  #: indices into the simulator's 19 joints
+    t: np.ndarray  #: (K,) absolute sim times of the knots, s
+    q: np.ndarray  #: (K, J)
+    v: np.ndarray | None  #: (K, J) or None: linear
+    sq_err: float = 0.0
+    n_err: int = 0
+    max_err: float = 0.0
+
+    @property
+    def t_end(self) -> float:
+        return float(self.t[-1])
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Setpoint position and velocity at sim time ``t`` (held at the ends)."""
+        if t <= self.t[0]:
+            return self.q[0], (self.v[0] if self.v is not None else np.zeros(self.q.shape[1]))
+        if t >= self.t[-1]:
+            return self.q[-1], np.zeros(self.q.shape[1])
+        k = int(np.searchsorted(self.t, t, side="right")) - 1
+        t0, t1 = self.t[k], self.t[k + 1]
+        h = t1 - t0
+        s = (t - t0) / h
+        q0, q1 = self.q[k], self.q[k + 1]
+        if self.v is None:  # linear
+            return q0 + s * (q1 - q0), (q1 - q0) / h
+        v0, v1 = self.v[k] * h, self.v[k + 1] * h  # cubic Hermite in s
+        s2, s3 = s * s, s * s * s
+        q = (2 * s3 - 3 * s2 + 1) * q0 + (s3 - 2 * s2 + s) * v0 + (-2 * s3 + 3 * s2) * q1 + (s3 - s2) * v1
+        dq = (6 * s2 - 6 * s) * q0 + (3 * s2 - 4 * s + 1) * v0 + (-6 * s2 + 6 * s) * q1 + (3 * s2 - 2 * s) * v1
+        return q, dq / h
+
+
+# --------------------------------------------------------------------------- the simulator
+
+
+@dataclass
+class JointState:
+    """The simulated joint state at sim time ``time`` (s), every movable joint in URDF order."""
+
+    time: float
+    names: tuple[str, ...]
+    position: np.ndarray  #: rad or m
+    velocity: np.ndarray  #: rad/s or m/s
+    effort: np.ndarray  #: N m or N: motor torque plus gravity compensation
+
+
+@dataclass
+class TrajectoryEvent:
+    """A change in a trajectory's execution: ``kind`` is started, done or preempted."""
+
+    id: int
+    kind: str
+    time: float  #: sim time, s
+    info: dict = field(default_factory=dict)  #: for done/preempted: rms_error, max_error (rad), ...
+
+
+@dataclass(frozen=True)
+class SelfContact:
+    link_a: str
+    link_b: str
+    distance: float  #: m, <= 0 (penetration)
+
+
+class BaxterSim:
+    """Baxter in pybullet, stepping at a fixed ``time_step`` (s).
+
+    Thread-safe: ``step``, ``execute``, ``state`` and friends take one lock, so a
+    :class:`RealTimeRunner` thread can step while another thread sends trajectories.
+    """
+
+    def __init__(self, *, gui: bool = False, time_step: float = DEFAULT_TIME_STEP,
+                 start_pose: str | Mapping[str, float] | Sequence[float] = "neutral",
+                 gravity: bool = True, gravity_compensation: bool = True,
+                 position_gain: float = POSITION_GAIN, velocity_gain: float = VELOCITY_GAIN):
+        if not (0 < time_step <= 0.05):
+            raise ValueError(f"time_step must be in (0, 0.05] s, got {time_step}")
+        self.lock = threading.RLock()
+        self.time_step = float(time_step)
+        self.limits = joint_limits()
+        self.joint_names: tuple[str, ...] = self.limits.names
+        self.gravity_compensation = gravity_compensation
+        self._client = p.connect(p.GUI if gui else p.DIRECT)
+        if self._client < 0:
+            raise RuntimeError("pybullet could not connect" + (" to a GUI (is there a display?)" if gui else ""))
+        c = self._client
+        p.setTimeStep(self.time_step, physicsClientId=c)
+        p.setGravity(0, 0, -GRAVITY if gravity else 0.0, physicsClientId=c)
+        self.robot = p.loadURDF(str(resolved_urdf_path()), useFixedBase=True, physicsClientId=c)
+        by_name = {}
+        self._link_names = {-1: p.getBodyInfo(self.robot, physicsClientId=c)[0].decode()}
+        for j in range(p.getNumJoints(self.robot, physicsClientId=c)):
+            info = p.getJointInfo(self.robot, j, physicsClientId=c)
+            by_name[info[1].decode()] = j
+            self._link_names[j] = info[12].decode()
+        self._bullet_idx = [by_name[n] for n in self.joint_names]
+        self._effort = self.limits.effort.astype(float).copy()
+        self._max_vel = self.limits.velocity.astype(float).copy()
+        self._max_vel[self.limits.index("head_pan")] = min(self._max_vel[self.limits.index("head_pan")], HEAD_PAN_MAX_VELOCITY)
+        n = len(self.joint_names)
+        self._kp = [float(position_gain)] * n
+        self._kd = [float(velocity_gain)] * n
+        q0 = resolve_pose(start_pose, self.limits)
+        for k, j in enumerate(self._bullet_idx):
+            p.resetJointState(self.robot, j, q0[k], 0.0, physicsClientId=c)
+            # maxVelocity is stored in the motor and kept by later array commands
+            p.setJointMotorControl2(self.robot, j, p.POSITION_CONTROL, targetPosition=q0[k], force=self._effort[k],
+                                    maxVelocity=self._max_vel[k], physicsClientId=c)
+        self._q_des = q0.copy()
+        self._v_des = np.zeros(n)
+        self._q = q0.copy()
+        self._v = np.zeros(n)
+        self._tau_motor = np.zeros(n)
+        self._tau_ff = np.zeros(n)
+        self._steps = 0
+        self._plan: _Plan | None = None
+        self._pending: tuple[float, Trajectory, int] | None = None
+        self._ids = itertools.count(1)
+        self._events: list[TrajectoryEvent] = []
+        self._contact_pairs = set(self._contact_candidates())
+        self._read()
+
+    # -- lifecycle
+    def close(self) -> None:
+        with self.lock:
+            if self._client is not None and self._client >= 0:
+                try:
+                    p.disconnect(physicsClientId=self._client)
+                except p.error:
+                    pass
+                self._client = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    @property
+    def client(self) -> int:
+        return self._client
+
+    @property
+    def time(self) -> float:
+        """Sim time, s (an integer number of steps, so it never drifts)."""
+        return self._steps * self.time_step
+
+    # -- trajectories
+    def validate(self, joint_names, positions, velocities, times, info=None) -> Trajectory:
+        return validate_trajectory(joint_names, positions, velocities, times, self.limits, info)
+
+    def execute(self, traj: Trajectory, start_time: float | None = None) -> int:
+        """Validate ``traj`` and run it from sim time ``start_time`` (default: now).
+
+        Replaces the running trajectory (its event: preempted) from the current setpoint;
+        a start in the future lets the running one go on until then. Returns an id that the
+        :class:`TrajectoryEvent` s of this trajectory carry. Raises :class:`TrajectoryError`
+        (and nothing changes) when the trajectory is invalid.
+        """
+        traj = self.validate(traj.joint_names, traj.positions, traj.velocities if has_velocities(traj) else None,
+                             traj.times, traj.info)
+        with self.lock:
+            tid = next(self._ids)
+            if self._pending is not None:
+                self._events.append(TrajectoryEvent(self._pending[2], "preempted", self.time, {"before_start": True}))
+                self._pending = None
+            if start_time is None or start_time <= self.time + 1e-12:
+                self._start(traj, tid, self.time)
+            else:
+                self._pending = (float(start_time), traj, tid)
+            return tid
+
+    def _start(self, traj: Trajectory, tid: int, t_now: float) -> None:
+        if self._plan is not None:
+            self._finish("preempted")
+            # joints of the old trajectory hold their setpoint from here on
+            self._v_des[:] = 0.0
+        idx = np.array([self.limits.index(n) for n in traj.joint_names])
+        t_rel = traj.times
+        q, v = traj.positions, (traj.velocities if has_velocities(traj) else None)
+        if t_rel[0] > 0:  # a first segment from the current setpoint
+            t_rel = np.concatenate([[0.0], t_rel])
+            q = np.vstack([self._q_des[idx], q])
+            if v is not None:
+                v = np.vstack([self._v_des[idx], v])
+        self._plan = _Plan(tid, traj, idx, t_now + t_rel, q, v)
+        self._events.append(TrajectoryEvent(tid, "started", t_now, {"duration": float(traj.times[-1]),
+                                                                     "points": len(traj)}))
+
+    def _finish(self, kind: str) -> None:
+        pl = self._plan
+        rms = math.sqrt(pl.sq_err / pl.n_err) if pl.n_err else 0.0
+        err_now = np.abs(self._q[pl.idx] - pl.q[-1])
+        self._events.append(TrajectoryEvent(pl.id, kind, self.time, {
+            "rms_error": rms, "max_error": pl.max_err,
+            "goal_error": float(err_now.max()),
+            "joint_names": pl.traj.joint_names,
+        }))
+        self._plan = None
+
+    def cancel(self) -> None:
+        """Stop the running trajectory; the robot holds its current setpoint."""
+        with self.lock:
+            if self._plan is not None:
+                self._finish("preempted")
+            self._pending = None
+            self._v_des[:] = 0.0
+
+    @property
+    def active(self) -> bool:
+        """A trajectory is running or waiting for its start time."""
+        return self._plan is not None or self._pending is not None
+
+    def take_events(self) -> list[TrajectoryEvent]:
+        with self.lock:
+            ev, self._events = self._events, []
+            return ev
+
+    # -- stepping
+    def step(self, n: int = 1) -> None:
+        """Advance the physics by ``n`` steps of ``time_step`` seconds."""
+        with self.lock:
+            c = self._client
+            for _ in range(n):
+                t_next = (self._steps + 1) * self.time_step
+                if self._pending is not None and t_next >= self._pending[0] - 1e-12:
+                    start, traj, tid = self._pending
+                    self._pending = None
+                    self._start(traj, tid, self.time)
+                pl = self._plan
+                if pl is not None:
+                    qd, vd = pl.sample(t_next)
+                    self._q_des[pl.idx] = qd
+                    self._v_des[pl.idx] = vd
+                if self.gravity_compensation:
+                    self._tau_ff = np.asarray(p.calculateInverseDynamics(
+                        self.robot, self._q.tolist(), [0.0] * len(self._q), [0.0] * len(self._q), physicsClientId=c))
+                p.setJointMotorControlArray(
+                    self.robot, self._bullet_idx, p.POSITION_CONTROL, targetPositions=self._q_des.tolist(),
+                    targetVelocities=self._v_des.tolist(), forces=self._effort.tolist(),
+                    positionGains=self._kp, velocityGains=self._kd, physicsClientId=c)
+                if self.gravity_compensation:
+                    p.setJointMotorControlArray(self.robot, self._bullet_idx, p.TORQUE_CONTROL,
+                                                forces=self._tau_ff.tolist(), physicsClientId=c)
+                p.stepSimulation(physicsClientId=c)
+                self._steps += 1
+                self._read()
+                if pl is not None:
+                    e = self._q[pl.idx] - self._q_des[pl.idx]
+                    pl.sq_err += float(e @ e)
+                    pl.n_err += len(e)
+                    pl.max_err = max(pl.max_err, float(np.abs(e).max()))
+                    if self.time >= pl.t_end - 1e-12:
+                        self._v_des[pl.idx] = 0.0
+                        self._finish("done")
+
+    def run(self, seconds: float) -> None:
+        """Advance the physics by ``seconds`` (rounded to whole steps), unpaced."""
+        self.step(max(0, int(round(seconds / self.time_step))))
+
+    def run_until_idle(self, timeout: float = 60.0) -> None:
+        """Step (unpaced) until no trajectory is running, or ``timeout`` sim seconds pass."""
+        end = self.time + timeout
+        while self.active and self.time < end:
+            self.step(10)
+
+    def _read(self) -> None:
+        s = p.getJointStates(self.robot, self._bullet_idx, physicsClientId=self._client)
+        self._q = np.fromiter((x[0] for x in s), float, len(s))
+        self._v = np.fromiter((x[1] for x in s), float, len(s))
+        self._tau_motor = np.fromiter((x[3] for x in s), float, len(s))
+
+    # -- readout
+    def state(self) -> JointState:
+        with self.lock:
+            eff = self._tau_motor + (self._tau_ff if self.gravity_compensation else 0.0)
+            return JointState(self.time, self.joint_names, self._q.copy(), self._v.copy(), np.asarray(eff, float).copy())
+
+    def positions(self, names: Iterable[str] | None = None) -> np.ndarray:
+        with self.lock:
+            if names is None:
+                return self._q.copy()
+            return self._q[[self.limits.index(n) for n in names]]
+
+    def setpoint(self) -> tuple[np.ndarray, np.ndarray]:
+        """The commanded position and velocity of every joint (URDF order)."""
+        with self.lock:
+            return self._q_des.copy(), self._v_des.copy()
+
+    def reset(self, pose: str | Mapping[str, float] | Sequence[float] = "neutral") -> None:
+        """Teleport to ``pose`` and hold it (cancels any trajectory)."""
+        q = resolve_pose(pose, self.limits)
+        with self.lock:
+            self.cancel()
+            for k, j in enumerate(self._bullet_idx):
+                p.resetJointState(self.robot, j, q[k], 0.0, physicsClientId=self._client)
+            self._q_des = q.copy()
+            self._v_des[:] = 0.0
+            self._read()
+
+    # -- self-contacts
+    def _contact_candidates(self) -> list[tuple[int, int]]:
+        """Link pairs whose contact counts as a self-contact.
+
+        Excluded, as MoveIt's setup assistant does for its collision matrix: links joined by
+        fixed joints (one rigid body); rigid bodies at most two movable joints apart in the
+        kinematic tree (adjacent links, and e.g. wrist vs. upper forearm, whose convex
+        collision hulls overlap in ordinary poses though the joint limits keep the real
+        links apart); and pairs already touching in the all-zero and the neutral pose (the
+        torso and the shoulders; the wrist and the upper forearm's cover, whose hulls
+        overlap by 1.2 cm at rest).
+        """
+        c = self._client
+        nj = p.getNumJoints(self.robot, physicsClientId=c)
+        parent = {j: p.getJointInfo(self.robot, j, physicsClientId=c)[16] for j in range(nj)}
+        fixed = {j: p.getJointInfo(self.robot, j, physicsClientId=c)[2] == p.JOINT_FIXED for j in range(nj)}
+
+        def group(link: int) -> int:  # the root link of the rigid body containing ``link``
+            while link >= 0 and fixed[link]:
+                link = parent[link]
+            return link
+
+        def ancestors(g: int) -> list[int]:  # g, its parent body, grandparent body, ...
+            out = [g]
+            while g >= 0:
+                g = group(parent[g])
+                out.append(g)
+            return out
+
+        def joints_apart(ga: int, gb: int) -> int:  # movable joints between two bodies
+            aa, ab = ancestors(ga), ancestors(gb)
+            common = next(x for x in aa if x in ab)
+            return aa.index(common) + ab.index(common)
+
+        links = [j for j in range(-1, nj) if p.getCollisionShapeData(self.robot, j, physicsClientId=c)]
+        saved = [p.getJointState(self.robot, j, physicsClientId=c)[0] for j in self._bullet_idx]
+        touching_at_rest = set()
+        for pose in ("zero", "neutral"):
+            for j, q in zip(self._bullet_idx, resolve_pose(pose, self.limits)):
+                p.resetJointState(self.robot, j, q, 0.0, physicsClientId=c)
+            touching_at_rest |= {tuple(sorted((cp[3], cp[4]))) for cp in
+                                 p.getClosestPoints(self.robot, self.robot, 0.0, physicsClientId=c)}
+        for j, q in zip(self._bullet_idx, saved):
+            p.resetJointState(self.robot, j, q, 0.0, physicsClientId=c)
+        pairs = []
+        for a, b in itertools.combinations(sorted(links), 2):
+            if joints_apart(group(a), group(b)) <= 2:
+                continue
+            if (a, b) in touching_at_rest:
+                continue
+            pairs.append((a, b))
+        return pairs
+
+    def self_contacts(self, margin: float = 0.0) -> list[SelfContact]:
+        """Pairs of non-adjacent robot links in contact (closer than ``margin`` m) now."""
+        out = []
+        with self.lock:
+            c = self._client
+            for cp in p.getClosestPoints(self.robot, self.robot, margin, physicsClientId=c):
+                a, b = sorted((cp[3], cp[4]))
+                if (a, b) in self._contact_pairs:
+                    out.append(SelfContact(self._link_names[a], self._link_names[b], float(cp[8])))
+        best: dict[tuple[str, str], SelfContact] = {}
+        for sc in out:
+            k = (sc.link_a, sc.link_b)
+            if k not in best or sc.distance < best[k].distance:
+                best[k] = sc
+        return sorted(best.values(), key=lambda s: (s.link_a, s.link_b))
+
+
+def resolve_pose(pose, limits: JointLimits | None = None) -> np.ndarray:
+    """Joint positions (URDF order) for a named pose, a {joint: value} mapping (others 0),
+    or a full list of values; raises ValueError naming the problem."""
+    limits = limits or joint_limits()
+    q = np.zeros(len(limits.names))
+    if isinstance(pose, str):
+        if pose not in NAMED_POSES:
+            raise ValueError(f"unknown pose {pose!r}; named poses are {sorted(NAMED_POSES)}")
+        for side, vals in NAMED_POSES[pose].items():
+            for n, v in zip(arm_joint_names(side), vals):
+                q[limits.index(n)] = v
+    elif isinstance(pose, Mapping):
+        for n, v in pose.items():
+            if n not in limits.names:
+                raise ValueError(f"unknown joint {n!r} in pose")
+            q[limits.index(n)] = float(v)
+    else:
+        vals = np.asarray(pose, dtype=float).reshape(-1)
+        if len(vals) != len(limits.names):
+            raise ValueError(f"a pose as a list needs {len(limits.names)} values (URDF order {list(limits.names)}), got {len(vals)}")
+        q[:] = vals
+    if not np.all(np.isfinite(q)):
+        raise ValueError("pose has NaN or inf")
+    out = np.flatnonzero((q < limits.lower - 1e-9) | (q > limits.upper + 1e-9))
+    if len(out):
+        j = out[0]
+        raise ValueError(f"pose puts {limits.names[j]} at {q[j]:.6g}, outside [{limits.lower[j]:.6g}, {limits.upper[j]:.6g}]")
+    return q
+
+
+# --------------------------------------------------------------------------- pacing
+
+
+class RealTimeRunner:
+    """Steps a :class:`BaxterSim` in a thread, paced to the wall clock (real-time factor 1)
+    or unpaced, and calls ``on_tick(sim)`` every ``tick_period`` sim seconds, in that
+    thread, between steps (a consistent state).
+
+    When the thread falls behind the wall clock it catches up by stepping without sleeping
+    (never more than ``max_lag`` s behind: beyond that it drops the lag, as Gazebo does).
+    """
+
+    def __init__(self, sim: BaxterSim, *, real_time: bool = True, tick_period: float = 0.01,
+                 on_tick: Callable[[BaxterSim], None] | None = None, max_lag: float = 0.25):
+        self.sim = sim
+        self.real_time = real_time
+        self.steps_per_tick = max(1, int(round(tick_period / sim.time_step)))
+        self.on_tick = on_tick
+        self.max_lag = max_lag
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="baxter_sim", daemon=True)
+        self.error: BaseException | None = None
+
+    def start(self) -> "RealTimeRunner":
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout)
+
+    @property
+    def running(self) -> bool:
+        return self._thread.is_alive()
+
+    def _loop(self) -> None:
+        sim = self.sim
+        wall0 = time.monotonic()
+        sim0 = sim.time
+        try:
+            while not self._stop.is_set():
+                sim.step(self.steps_per_tick)
+                if self.on_tick is not None:
+                    self.on_tick(sim)
+                if self.real_time:
+                    due = wall0 + (sim.time - sim0)  # wall time at which this sim time is due
+                    lag = time.monotonic() - due
+                    if lag < 0:
+                        self._stop.wait(-lag)
+                    elif lag > self.max_lag:  # far behind: re-anchor instead of racing
+                        wall0 += lag
+                else:
+                    time.sleep(0)  # let other threads take the GIL
+        except BaseException as exc:  # reported to the owner, never silently lost
+            self.error = exc
+
+
+# --------------------------------------------------------------------------- test motions
+
+
+def random_trajectory(rng: np.random.Generator, *, joint_names: Sequence[str] | None = None,
+                      knots: int = 6, knot_spacing: float = 0.8, margin: float = 0.15,
+                      speed_fraction: float = 0.6, start: np.ndarray | None = None,
+                      rate: float = 10.0, limits: JointLimits | None = None) -> Trajectory:
+    """A smooth random in-limit trajectory for the arm joints (default: all 14), sampled at
+    ``rate`` points per second with Hermite velocities, for tests and measurements.
+
+    ``knots`` random positions ``knot_spacing`` s apart inside the limits (shrunk by
+    ``margin`` rad), joined by a clamped cubic spline; the time is stretched until no joint
+    exceeds ``speed_fraction`` of its URDF velocity limit. ``start`` (J,) is knot 0.
+    """
+    from scipy.interpolate import CubicSpline
+    from .robot import ARM_JOINTS
+
+    limits = limits or joint_limits()
+    names = tuple(joint_names or ARM_JOINTS)
+    sub = limits.subset(names)
+    lo, hi = sub.lower + margin, sub.upper - margin
+    K = rng.uniform(lo, hi, size=(knots, len(names)))
+    if start is not None:
+        K[0] = np.clip(start, sub.lower, sub.upper)
+    tk = np.arange(knots) * knot_spacing
+    spline = CubicSpline(tk, K, bc_type="clamped")
+    ts = np.linspace(0, tk[-1], 2001)
+    peak = np.max(np.abs(spline(ts, 1)) / sub.velocity, axis=0).max()
+    stretch = max(1.0, peak / speed_fraction)
+    duration = tk[-1] * stretch
+    n = int(math.ceil(duration * rate)) + 1
+    t = np.linspace(0, duration, n)
+    q = np.clip(spline(t / stretch), sub.lower, sub.upper)
+    v = spline(t / stretch, 1) / stretch
+    return Trajectory(names, q, v, t, {"stretch": stretch})
