@@ -1,0 +1,166 @@
+"""Self-collision of Baxter's arms with the URDF collision geometry (coal, via Pinocchio).
+
+Checked pairs (built once from the URDF's 41 collision objects):
+
+* arm-arm: every right-arm object against every left-arm object;
+* arm-body: every arm object against the torso, pedestal, head and sonar objects;
+
+minus adjacent links (same joint, or one joint the parent of the other) and minus any
+pair already within the safety margin at Pinocchio's neutral configuration (e.g. the
+shoulder links against the torso they are mounted on). Collisions within one arm are
+left to the joint limits.
+
+Cost: a narrow-phase test of ~300 pairs every frame would take longer than the whole
+retargeting budget, so :meth:`SelfCollision.in_collision` first runs a broad phase on
+bounding spheres (one vectorised numpy test of all pairs) and calls coal only for the
+pairs whose spheres come within the margin.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from .robot import Baxter, arm_joint_names
+
+DEFAULT_MARGIN = 0.01  #: m; objects closer than this count as colliding
+
+
+def _local_bounding_sphere(geom) -> tuple[np.ndarray, float]:
+    """Centre (in the object's own frame, m) and radius (m) of a sphere enclosing ``geom``."""
+    g = geom.geometry
+    kind = type(g).__name__
+    if kind == "Sphere":
+        return np.zeros(3), float(g.radius)
+    if kind == "Cylinder":
+        return np.zeros(3), float(np.hypot(g.radius, g.halfLength))
+    if kind == "Capsule":
+        return np.zeros(3), float(g.radius + g.halfLength)
+    g.computeLocalAABB()
+    aabb = g.aabb_local
+    lo, hi = np.array(aabb.min_), np.array(aabb.max_)
+    return (lo + hi) / 2.0, float(np.linalg.norm(hi - lo) / 2.0)
+
+
+class SelfCollision:
+    """Arm-arm and arm-body collision checks for configurations of Pinocchio's model."""
+
+    def __init__(self, robot: Baxter, margin: float = DEFAULT_MARGIN):
+        if robot.collision_model is None:
+            raise ValueError("SelfCollision needs a Baxter loaded with its collision model")
+        self.model = robot.model
+        self.data = robot.model.createData()
+        self.geom_model = robot.collision_model.copy()  # our own pairs; the shared model stays as loaded
+        self.margin = float(margin)
+        m, gm = self.model, self.geom_model
+        side_of_joint = {}
+        for side in ("right", "left"):
+            chain = [m.getJointId(n) for n in arm_joint_names(side)]
+            for jid in range(1, m.njoints):
+                if any(c in m.supports[jid] for c in chain):
+                    side_of_joint[jid] = side
+        objs = list(gm.geometryObjects)
+        group = [side_of_joint.get(o.parentJoint, "body") for o in objs]
+
+        def adjacent(a, b) -> bool:
+            ja, jb = objs[a].parentJoint, objs[b].parentJoint
+            return ja == jb or m.parents[ja] == jb or m.parents[jb] == ja
+
+        candidates = []
+        for a in range(len(objs)):
+            for b in range(a + 1, len(objs)):
+                ga, gb = group[a], group[b]
+                if ga == gb or adjacent(a, b):
+                    continue  # same arm / both body / adjacent links
+                candidates.append((a, b))
+        for a, b in candidates:
+            gm.addCollisionPair(pin.CollisionPair(a, b))
+        self.geom_data = gm.createData()
+        self._set_margin()
+        # drop pairs already (nearly) touching at the neutral configuration
+        q0 = pin.neutral(m)
+        pin.updateGeometryPlacements(m, self.data, gm, self.geom_data, q0)
+        touching = [k for k in range(len(gm.collisionPairs)) if pin.computeCollision(gm, self.geom_data, k)]
+        #: object-name pairs left out because they touch at the neutral configuration
+        self.excluded_at_neutral = [(objs[candidates[k][0]].name, objs[candidates[k][1]].name) for k in touching]
+        for k in sorted(touching, reverse=True):
+            gm.removeCollisionPair(gm.collisionPairs[k])
+        self.geom_data = gm.createData()
+        self._set_margin()
+        self.pairs = [(p.first, p.second) for p in gm.collisionPairs]
+        self.pair_names = [(objs[a].name, objs[b].name) for a, b in self.pairs]
+        # broad phase: bounding spheres in each object's parent-joint frame
+        self._centres_local = np.empty((len(objs), 3))
+        self._radii = np.empty(len(objs))
+        self._parent = np.array([o.parentJoint for o in objs])
+        for i, o in enumerate(objs):
+            c, r = _local_bounding_sphere(o)
+            self._centres_local[i] = o.placement.act(c)
+            self._radii[i] = r
+        pa = np.array([a for a, _ in self.pairs], dtype=int)
+        pb = np.array([b for _, b in self.pairs], dtype=int)
+        self._pa, self._pb = pa, pb
+        self._reach = self._radii[pa] + self._radii[pb] + self.margin
+        self._joints = np.unique(self._parent)
+        self._joint_index = np.searchsorted(self._joints, self._parent)
+        self._by_margin: dict = {}
+
+    def _set_margin(self) -> None:
+        for req in self.geom_data.collisionRequests:
+            req.security_margin = self.margin
+
+    def _data_for(self, margin: float | None):
+        """Geometry data whose collision requests use ``margin`` (m), made once per value."""
+        if margin is None or margin == self.margin:
+            return self.geom_data, self._reach
+        key = float(margin)
+        if key not in self._by_margin:
+            gd = self.geom_model.createData()
+            for req in gd.collisionRequests:
+                req.security_margin = key
+            self._by_margin[key] = (gd, self._radii[self._pa] + self._radii[self._pb] + key)
+        return self._by_margin[key]
+
+    # -- queries ----------------------------------------------------------------------
+    def _sphere_centres(self) -> np.ndarray:
+        """World centres (n_objects, 3) of the bounding spheres; needs forward kinematics done."""
+        oMi = self.data.oMi
+        R = np.empty((len(self._joints), 3, 3))
+        p = np.empty((len(self._joints), 3))
+        for k, j in enumerate(self._joints):
+            M = oMi[int(j)]
+            R[k] = M.rotation
+            p[k] = M.translation
+        idx = self._joint_index
+        return np.einsum("nij,nj->ni", R[idx], self._centres_local) + p[idx]
+
+    def colliding_pairs(self, q: np.ndarray, first_only: bool = False, margin: float | None = None) -> list[tuple[str, str]]:
+        """Names of the object pairs closer than the margin (m) at ``q`` (Pinocchio's q).
+
+        ``margin`` defaults to the checker's own; the retargeter repairs with a larger
+        one so that a repaired frame is not left on the boundary of the checked margin.
+        """
+        m, d, gm = self.model, self.data, self.geom_model
+        gd, reach = self._data_for(margin)
+        pin.forwardKinematics(m, d, q)
+        c = self._sphere_centres()
+        dist = np.linalg.norm(c[self._pa] - c[self._pb], axis=1)
+        near = np.flatnonzero(dist < reach)
+        if near.size == 0:
+            return []
+        pin.updateGeometryPlacements(m, d, gm, gd)
+        out = []
+        for k in near:
+            if pin.computeCollision(gm, gd, int(k)):
+                out.append(self.pair_names[k])
+                if first_only:
+                    break
+        return out
+
+    def in_collision(self, q: np.ndarray, margin: float | None = None) -> bool:
+        """True when any checked pair is closer than the margin (m) at ``q`` (Pinocchio's q)."""
+        return bool(self.colliding_pairs(q, first_only=True, margin=margin))
+
+    def in_collision_exhaustive(self, q: np.ndarray) -> bool:
+        """The same test without the broad phase: coal on every pair (for checking the checker)."""
+        return bool(pin.computeCollisions(self.model, self.data, self.geom_model, self.geom_data, q, True))

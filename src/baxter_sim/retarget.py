@@ -1,0 +1,195 @@
+"""Retargeting generated human actions onto Baxter's arms (no ROS, no torch).
+
+``Retargeter().retarget(poses, start=None)`` turns (T, 24) Text2Action pose vectors
+(t2a_model.pose) into a :class:`~baxter_sim.trajectory.Trajectory` of the 14 arm joints
+(:data:`~baxter_sim.robot.ARM_JOINTS`: right s0..w2, then left s0..w2), in four steps:
+
+1. **Mapping (imitation, not mirror).** The dataset's frame is x forward (the way the
+   person faces), y to the person's left, z up; Baxter's base frame is x forward, y to
+   the robot's left, z up. The person's bone directions are used as they are in the
+   robot's base frame, so the person's *right* arm (arm "A", bones v3, v4) drives the
+   robot's *right* arm and the left (v6, v7) the left: the robot does what the person
+   does, as if the person stood in the robot's place. Only directions are used; they
+   are scaled to Baxter's own upper arm (s1 -> e1, 0.371 m) and forearm (e1 -> w1,
+   0.374 m). The neck position and head direction are not used (head_pan is not
+   commanded: the head direction in the data is a tilt, not a pan).
+2. **IK per frame** (:mod:`baxter_sim.ik`): damped least squares on elbow and wrist
+   targets relative to the robot's shoulder, posture term, URDF limits, warm start.
+3. **Self-collision** (:mod:`baxter_sim.collision`): a frame whose solution brings an
+   arm within the margin of the other arm or the body is repaired by moving it back
+   toward the previous collision-free frame, as little as needed (bisection on the
+   straight joint-space line). Frames that cannot be repaired are listed in
+   ``info["unrepaired_frames"]``.
+4. **Time scaling** (:mod:`baxter_sim.timescale`): the nominal timing is 10 frames/s;
+   segments are stretched (never shortened) until no joint exceeds its URDF velocity
+   limit times ``velocity_safety`` nor ``acceleration_limit``. With a ``start``
+   configuration (the robot's current state, at rest) a rest-to-rest cubic within the
+   same limits leads into the first frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from t2a_model.pose import POSE_DIM, normalize_pose
+
+from .collision import DEFAULT_MARGIN, SelfCollision
+from .ik import BoneIK, IKConfig
+from .robot import ARM_JOINTS, Baxter, load_baxter
+from .timescale import rest_to_rest, scale_segments
+from .trajectory import Trajectory
+
+NOMINAL_FRAME_DT = 0.1  #: s, the paper's 10 frames per second
+
+#: rows of the (8, 3) pose layout holding each robot bone: (arm, bone) -> row
+_BONE_ROWS = ((3, 4), (6, 7))  # right: v3 upper arm, v4 forearm; left: v6, v7
+
+
+@dataclass
+class RetargetConfig:
+    frame_dt: float = NOMINAL_FRAME_DT  #: s between pose frames at nominal speed
+    velocity_safety: float = 0.9  #: fraction of the URDF velocity limit used
+    acceleration_limit: float | Sequence[float] = 4.0  #: rad/s^2, one value or one per arm joint
+    collision_margin: float = DEFAULT_MARGIN  #: m, what counts as a collision
+    repair_margin: float = 2 * DEFAULT_MARGIN  #: m, clearance a repaired frame gets
+    repair_bisections: int = 5  #: steps of the collision repair line search
+    check_collisions: bool = True
+    ik: IKConfig = field(default_factory=IKConfig)
+
+
+def human_bones(poses: np.ndarray) -> np.ndarray:
+    """Unit upper-arm and forearm directions (T, 2 arms [right, left], 2 bones, 3)."""
+    rows = normalize_pose(np.asarray(poses, dtype=np.float64)).reshape(-1, 8, 3)
+    return np.stack([rows[:, list(_BONE_ROWS[0])], rows[:, list(_BONE_ROWS[1])]], axis=1)
+
+
+def validate_poses(poses) -> np.ndarray:
+    """``poses`` as a float64 (T, 24) array, or ValueError saying what is wrong with it."""
+    a = np.asarray(poses)
+    if a.dtype == object or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+        raise ValueError(f"pose sequence must be numeric, got dtype {a.dtype}")
+    if a.ndim != 2 or a.shape[1] != POSE_DIM:
+        raise ValueError(f"pose sequence must have shape (T, {POSE_DIM}), got {a.shape}")
+    if a.shape[0] == 0:
+        raise ValueError("pose sequence is empty (T = 0 frames)")
+    a = a.astype(np.float64)
+    bad = ~np.isfinite(a)
+    if bad.any():
+        t, k = np.argwhere(bad)[0]
+        raise ValueError(f"pose sequence has {int(bad.sum())} non-finite values (first at frame {t}, value {k}: {a[t, k]})")
+    return a
+
+
+class Retargeter:
+    """Human pose sequences to Baxter arm trajectories (see the module docstring)."""
+
+    joint_names: tuple[str, ...] = ARM_JOINTS
+
+    def __init__(self, robot: Baxter | None = None, config: RetargetConfig | None = None):
+        self.config = config or RetargetConfig()
+        self.robot = robot or load_baxter(with_collision=self.config.check_collisions)
+        self.ik = BoneIK(self.robot, self.config.ik)
+        self.collision = SelfCollision(self.robot, self.config.collision_margin) if self.config.check_collisions else None
+        lim = self.robot.limits.subset(self.joint_names)
+        self.lower, self.upper = lim.lower, lim.upper  #: rad
+        self.max_velocity = lim.velocity * self.config.velocity_safety  #: rad/s used
+        acc = np.broadcast_to(np.asarray(self.config.acceleration_limit, dtype=float), (len(self.joint_names),))
+        if not np.all(np.isfinite(acc)) or np.any(acc <= 0):
+            raise ValueError(f"acceleration_limit must be positive, got {self.config.acceleration_limit}")
+        self.max_acceleration = np.array(acc)  #: rad/s^2
+        self.rest_posture = self.ik.posture.copy()  #: the IK seed for a first frame (rad)
+        if self.collision is not None and self.collision.in_collision(self.ik.full_q(self.rest_posture)):
+            raise RuntimeError("the IK rest posture is in self-collision; the repair has no safe fallback")
+
+    # -- steps ----------------------------------------------------------------------------
+    def solve_frames(self, poses: np.ndarray) -> tuple[np.ndarray, dict]:
+        """Joint angles (T, 14) rad, one collision-checked IK solution per pose frame."""
+        bones = human_bones(poses)
+        out = np.empty((len(bones), len(self.joint_names)))
+        seed = None
+        safe = self.rest_posture
+        repaired, unrepaired, pairs = [], [], set()
+        for k, b in enumerate(bones):
+            q = self.ik.solve(b, seed)
+            if self.collision is not None:
+                hit = self.collision.colliding_pairs(self.ik.full_q(q), first_only=True)
+                if hit:
+                    pairs.update(hit)
+                    q, ok = self._repair(safe, q)
+                    (repaired if ok else unrepaired).append(k)
+                if k not in unrepaired:
+                    safe = q
+            out[k] = q
+            seed = q
+        info = {"repaired_frames": repaired, "unrepaired_frames": unrepaired,
+                "collision_pairs": sorted(pairs)}
+        return out, info
+
+    def _repair(self, safe: np.ndarray, bad: np.ndarray) -> tuple[np.ndarray, bool]:
+        """The point nearest ``bad`` on the segment safe -> bad that is collision-free."""
+        col = self.collision
+        if col.in_collision(self.ik.full_q(safe)):
+            return bad, False
+        lo, hi = 0.0, 1.0  # lo is free, hi collides
+        for _ in range(self.config.repair_bisections):
+            mid = 0.5 * (lo + hi)
+            if col.in_collision(self.ik.full_q(safe + mid * (bad - safe)), margin=self.config.repair_margin):
+                hi = mid
+            else:
+                lo = mid
+        return safe + lo * (bad - safe), True
+
+    def start_vector(self, start) -> np.ndarray:
+        """A start configuration as (14,) rad in :attr:`joint_names` order.
+
+        ``start`` is a mapping joint name -> position (rad; extra names ignored) or a
+        sequence of 14 values.
+        """
+        if isinstance(start, Mapping):
+            missing = [n for n in self.joint_names if n not in start]
+            if missing:
+                raise ValueError(f"start configuration lacks joints {missing}")
+            s = np.array([float(start[n]) for n in self.joint_names])
+        else:
+            s = np.asarray(start, dtype=float).reshape(-1)
+            if s.shape != (len(self.joint_names),):
+                raise ValueError(f"start configuration needs {len(self.joint_names)} values, got {s.shape[0]}")
+        if not np.all(np.isfinite(s)):
+            raise ValueError("start configuration has non-finite values")
+        return s
+
+    def retarget(self, poses, start=None) -> Trajectory:
+        """A time-scaled, collision-checked arm trajectory for (T, 24) ``poses``.
+
+        ``start``: the robot's current arm configuration (see :meth:`start_vector`),
+        assumed at rest; the trajectory then begins there and blends into frame 0.
+        ``traj.info`` holds ``slowdown`` (duration / nominal duration of the frames),
+        ``blend_duration`` (s), ``repaired_frames``, ``unrepaired_frames``,
+        ``collision_pairs`` and ``start_clamped`` (rad moved to bring start into limits).
+        """
+        poses = validate_poses(poses)
+        cfg = self.config
+        q, info = self.solve_frames(poses)
+        h, v, scale_info = scale_segments(q, cfg.frame_dt, self.max_velocity, self.max_acceleration)
+        times = np.concatenate([[0.0], np.cumsum(h)])
+        nominal = cfg.frame_dt * (len(q) - 1)
+        info["slowdown"] = float(times[-1] / nominal) if nominal > 0 else 1.0
+        info["segment_slowdown_max"] = float((h / cfg.frame_dt).max()) if len(h) else 1.0
+        info["uniform_factor"] = scale_info["uniform_factor"]
+        info["frame_offset"] = 0  # index of pose frame 0 in the trajectory's points
+        info["blend_duration"] = 0.0
+        info["start_clamped"] = 0.0
+        if start is not None:
+            s = self.start_vector(start)
+            sc = np.clip(s, self.lower, self.upper)
+            info["start_clamped"] = float(np.abs(sc - s).max())
+            bt, bq, bv = rest_to_rest(sc, q[0], self.max_velocity, self.max_acceleration, sample_dt=cfg.frame_dt)
+            info["blend_duration"] = float(bt[-1])
+            info["frame_offset"] = len(bt) - 1
+            times = np.concatenate([bt[:-1], bt[-1] + times])
+            q = np.concatenate([bq[:-1], q])
+            v = np.concatenate([bv[:-1], v])
+        return Trajectory(self.joint_names, q, v, times, info)

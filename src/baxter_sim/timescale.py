@@ -1,0 +1,144 @@
+"""Time scaling of a joint-space path so that velocity and acceleration limits hold.
+
+The trajectory between knots is the piecewise cubic Hermite curve through the knot
+positions (rad) and velocities (rad/s): that is what a ``JointTrajectory`` with positions
+and velocities means, and what the simulator interpolates. Knot velocities are the
+monotone PCHIP slopes (Fritsch-Carlson, harmonic mean; zero at local extrema and at both
+ends), so between two knots a joint never leaves the interval spanned by them: position
+limits that hold at the knots hold everywhere.
+
+For a Hermite segment the peaks are exact and cheap (:func:`segment_peaks`): the
+acceleration is linear in time (extremes at the ends), the velocity quadratic (extremes
+at the ends or at the vertex). Scaling all segment durations by ``f`` divides PCHIP
+velocities by ``f`` and accelerations by ``f**2`` (the slopes are homogeneous), which
+gives the guarantee at the end of :func:`scale_segments`.
+
+Scaling only ever slows down: durations start at the nominal frame time and grow.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_TINY = 1e-300
+
+
+def pchip_velocities(q: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """Knot velocities (N, J) rad/s of the monotone cubic through ``q`` (N, J) rad.
+
+    ``h`` (N-1,) are the segment durations in seconds. End velocities are zero (the
+    trajectory starts and ends at rest).
+    """
+    n = len(q)
+    v = np.zeros_like(q)
+    if n < 3:
+        return v
+    delta = np.diff(q, axis=0) / h[:, None]  # (N-1, J)
+    d0, d1 = delta[:-1], delta[1:]
+    h0, h1 = h[:-1, None], h[1:, None]
+    w1 = 2.0 * h1 + h0
+    w2 = h1 + 2.0 * h0
+    same = (d0 * d1) > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        hm = (w1 + w2) / (w1 / np.where(same, d0, 1.0) + w2 / np.where(same, d1, 1.0))
+    v[1:-1] = np.where(same, hm, 0.0)
+    return v
+
+
+def segment_peaks(q: np.ndarray, v: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exact peak |velocity| (rad/s) and |acceleration| (rad/s^2) on each Hermite segment.
+
+    ``q``, ``v`` (N, J); ``h`` (N-1,) s. Returns two (N-1, J) arrays.
+    """
+    hh = h[:, None]
+    delta = np.diff(q, axis=0) / hh
+    v0, v1 = v[:-1], v[1:]
+    # q''(s) h = 6(1-2s) delta + (6s-4) v0 + (6s-2) v1,  s = t/h in [0, 1]
+    a0 = (6.0 * delta - 4.0 * v0 - 2.0 * v1) / hh
+    a1 = (-6.0 * delta + 2.0 * v0 + 4.0 * v1) / hh
+    apeak = np.maximum(np.abs(a0), np.abs(a1))
+    # q'(s) = 6 s (1-s) delta + (3s^2 - 4s + 1) v0 + (3s^2 - 2s) v1; vertex where q'' = 0
+    denom = a0 - a1
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(np.abs(denom) > _TINY, a0 / denom, 0.0)
+    s = np.clip(s, 0.0, 1.0)
+    vmid = 6.0 * s * (1.0 - s) * delta + (3.0 * s * s - 4.0 * s + 1.0) * v0 + (3.0 * s * s - 2.0 * s) * v1
+    vpeak = np.maximum(np.maximum(np.abs(v0), np.abs(v1)), np.abs(vmid))
+    return vpeak, apeak
+
+
+def _ratios(q, v, h, vmax, amax) -> np.ndarray:
+    """Per segment: the factor by which its duration must grow (<= 1 when within limits)."""
+    vpeak, apeak = segment_peaks(q, v, h)
+    return np.maximum(vpeak / vmax, np.sqrt(apeak / amax)).max(axis=1)
+
+
+def scale_segments(q: np.ndarray, dt: float, vmax: np.ndarray, amax: np.ndarray,
+                   iterations: int = 12) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Segment durations (N-1,) s and knot velocities (N, J) rad/s within the limits.
+
+    ``q`` (N, J) rad are the knots at the nominal spacing ``dt`` s; ``vmax`` and ``amax``
+    (J,) are the limits to respect (rad/s, rad/s^2; any safety factor already applied).
+    Each pass stretches the segments that break a limit by their own factor (per-segment
+    slow-down); because stretching one segment changes its neighbours' slopes, a last
+    uniform factor over the whole path makes the result hold exactly.
+    """
+    n = len(q)
+    h = np.full(max(n - 1, 0), float(dt))
+    if n < 2:
+        return h, np.zeros_like(q), {"passes": 0, "uniform_factor": 1.0}
+    passes = 0
+    for passes in range(1, iterations + 1):
+        v = pchip_velocities(q, h)
+        r = _ratios(q, v, h, vmax, amax)
+        if r.max() <= 1.0:
+            break
+        h = h * np.maximum(r, 1.0) * 1.001
+    v = pchip_velocities(q, h)
+    f = float(max(1.0, _ratios(q, v, h, vmax, amax).max()))
+    if f > 1.0:
+        f *= 1.0 + 1e-9
+        h = h * f
+        v = v / f
+    return h, v, {"passes": passes, "uniform_factor": f}
+
+
+def rest_to_rest(q0: np.ndarray, q1: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
+                 sample_dt: float = 0.1, min_duration: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A cubic move from ``q0`` to ``q1`` (J,) rad, at rest at both ends, within the limits.
+
+    q(s) = q0 + (q1 - q0)(3 s^2 - 2 s^3): peak velocity 1.5 |dq| / T, peak acceleration
+    6 |dq| / T^2, so T is the smallest duration (s) meeting both for every joint.
+    Returns sample times (M,) s from 0 to T, positions (M, J) and velocities (M, J),
+    spaced at most ``sample_dt`` s; the Hermite curve through them is the cubic itself.
+    """
+    dq = np.asarray(q1, float) - np.asarray(q0, float)
+    a = np.abs(dq)
+    T = float(max(min_duration, np.max(1.5 * a / vmax), np.max(np.sqrt(6.0 * a / amax))))
+    T *= 1.0 + 1e-9
+    m = int(np.ceil(T / sample_dt - 1e-9))
+    s = np.linspace(0.0, 1.0, m + 1)
+    t = s * T
+    pos = q0 + dq * (3.0 * s**2 - 2.0 * s**3)[:, None]
+    vel = dq * (6.0 * s * (1.0 - s) / T)[:, None]
+    return t, pos, vel
+
+
+def hermite_sample(times: np.ndarray, q: np.ndarray, v: np.ndarray, per_segment: int = 20):
+    """Dense samples (t, q, qdot, qddot) of the Hermite curve, for checking (not for speed)."""
+    out_t, out_q, out_v, out_a = [], [], [], []
+    s = np.linspace(0.0, 1.0, per_segment, endpoint=False)[:, None]
+    for k in range(len(times) - 1):
+        h = times[k + 1] - times[k]
+        p0, p1, v0, v1 = q[k], q[k + 1], v[k], v[k + 1]
+        h00, h10, h01, h11 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2
+        out_t.append(times[k] + s[:, 0] * h)
+        out_q.append(h00 * p0 + h10 * h * v0 + h01 * p1 + h11 * h * v1)
+        d = (p1 - p0) / h
+        out_v.append(6 * s * (1 - s) * d + (3 * s**2 - 4 * s + 1) * v0 + (3 * s**2 - 2 * s) * v1)
+        out_a.append((6 * (1 - 2 * s) * d + (6 * s - 4) * v0 + (6 * s - 2) * v1) / h)
+    out_t.append(times[-1:])
+    out_q.append(q[-1:])
+    out_v.append(v[-1:])
+    out_a.append(out_a[-1][-1:] if out_a else np.zeros_like(q[-1:]))
+    return np.concatenate(out_t), np.concatenate(out_q), np.concatenate(out_v), np.concatenate(out_a)

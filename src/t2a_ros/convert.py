@@ -1,0 +1,125 @@
+"""Message conversion shared by the nodes: pose sequences and joint trajectories.
+
+* ``/t2a/pose_sequence`` (std_msgs/Float32MultiArray): ``layout.dim[0]`` label ``frame``,
+  size T, stride T*24; ``layout.dim[1]`` label ``pose``, size 24, stride 24; ``data``
+  row-major (../shared/INTERFACES.md). :func:`msg_to_pose_sequence` raises ValueError
+  naming what is wrong (layout, size, non-finite values, empty).
+* ``/baxter/joint_trajectory`` (trajectory_msgs/JointTrajectory) <->
+  :class:`baxter_sim.trajectory.Trajectory`; every point has positions, velocities and
+  ``time_from_start``; a zero ``header.stamp`` means "start now".
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from builtin_interfaces.msg import Duration
+from std_msgs.msg import Float32MultiArray, MultiArrayDimension
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from baxter_sim.trajectory import Trajectory
+
+POSE_DIM = 24
+
+
+def pose_sequence_to_msg(poses) -> Float32MultiArray:
+    """(T, 24) pose vectors as the suite's Float32MultiArray."""
+    a = np.asarray(poses, dtype=np.float32)
+    if a.ndim != 2 or a.shape[1] != POSE_DIM:
+        raise ValueError(f"pose sequence must have shape (T, {POSE_DIM}), got {a.shape}")
+    t = a.shape[0]
+    msg = Float32MultiArray()
+    msg.layout.dim = [
+        MultiArrayDimension(label="frame", size=t, stride=t * POSE_DIM),
+        MultiArrayDimension(label="pose", size=POSE_DIM, stride=POSE_DIM),
+    ]
+    msg.layout.data_offset = 0
+    msg.data = a.reshape(-1).tolist()
+    return msg
+
+
+def msg_to_pose_sequence(msg: Float32MultiArray) -> np.ndarray:
+    """The (T, 24) float64 array a pose-sequence message carries, or ValueError."""
+    dims = list(msg.layout.dim)
+    if len(dims) != 2:
+        raise ValueError(f"layout must have 2 dimensions (frame, pose), got {len(dims)}")
+    (f, p) = dims
+    if f.label != "frame" or p.label != "pose":
+        raise ValueError(f"layout labels must be ('frame', 'pose'), got ({f.label!r}, {p.label!r})")
+    if p.size != POSE_DIM or p.stride != POSE_DIM:
+        raise ValueError(f"pose dimension must have size and stride {POSE_DIM}, got size {p.size}, stride {p.stride}")
+    if f.size == 0:
+        raise ValueError("pose sequence is empty (0 frames)")
+    if f.stride != f.size * POSE_DIM:
+        raise ValueError(f"frame stride must be T*{POSE_DIM} = {f.size * POSE_DIM}, got {f.stride}")
+    if msg.layout.data_offset != 0:
+        raise ValueError(f"data_offset must be 0, got {msg.layout.data_offset}")
+    data = np.asarray(msg.data, dtype=np.float64)
+    if data.size != f.size * POSE_DIM:
+        raise ValueError(f"layout says {f.size} frames x {POSE_DIM} = {f.size * POSE_DIM} values, data has {data.size}")
+    bad = ~np.isfinite(data)
+    if bad.any():
+        first = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"pose sequence has {int(bad.sum())} non-finite values (first at frame {first // POSE_DIM}, value {first % POSE_DIM})")
+    return data.reshape(f.size, POSE_DIM)
+
+
+def _duration(seconds: float) -> Duration:
+    sec = int(math.floor(seconds))
+    nsec = int(round((seconds - sec) * 1e9))
+    if nsec >= 1_000_000_000:
+        sec, nsec = sec + 1, nsec - 1_000_000_000
+    return Duration(sec=sec, nanosec=nsec)
+
+
+def trajectory_to_msg(traj: Trajectory) -> JointTrajectory:
+    """A Trajectory as JointTrajectory (zero header stamp: start now)."""
+    msg = JointTrajectory()
+    msg.joint_names = list(traj.joint_names)
+    pts = []
+    for q, v, t in zip(np.asarray(traj.positions, float), np.asarray(traj.velocities, float), np.asarray(traj.times, float)):
+        pt = JointTrajectoryPoint()
+        pt.positions = q.tolist()
+        pt.velocities = v.tolist()
+        pt.time_from_start = _duration(float(t))
+        pts.append(pt)
+    msg.points = pts
+    return msg
+
+
+def msg_to_trajectory(msg: JointTrajectory) -> Trajectory:
+    """A JointTrajectory as Trajectory, or ValueError naming what is missing or wrong.
+
+    Points without velocities get zero velocities only when *every* point lacks them
+    (a position-only trajectory); a partial mix is an error.
+    """
+    names = tuple(msg.joint_names)
+    if not names:
+        raise ValueError("trajectory has no joint names")
+    if len(set(names)) != len(names):
+        raise ValueError(f"trajectory repeats joint names: {list(names)}")
+    if not msg.points:
+        raise ValueError("trajectory has no points")
+    j = len(names)
+    n = len(msg.points)
+    q = np.empty((n, j))
+    v = np.zeros((n, j))
+    t = np.empty(n)
+    has_v = [len(p.velocities) > 0 for p in msg.points]
+    if any(has_v) and not all(has_v):
+        raise ValueError("some trajectory points have velocities and others not")
+    for k, p in enumerate(msg.points):
+        if len(p.positions) != j:
+            raise ValueError(f"point {k} has {len(p.positions)} positions for {j} joints")
+        q[k] = p.positions
+        if has_v[k]:
+            if len(p.velocities) != j:
+                raise ValueError(f"point {k} has {len(p.velocities)} velocities for {j} joints")
+            v[k] = p.velocities
+        t[k] = p.time_from_start.sec + p.time_from_start.nanosec * 1e-9
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+        raise ValueError("trajectory has non-finite positions or velocities")
+    if n > 1 and np.any(np.diff(t) <= 0):
+        raise ValueError("trajectory times_from_start are not strictly increasing")
+    return Trajectory(names, q, v, t, {})

@@ -1,0 +1,181 @@
+"""Retargeting on the real Baxter model: IK, limits, blend, self-collision (no mocks)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from baxter_sim.ik import BoneIK
+from baxter_sim.retarget import Retargeter, human_bones
+from baxter_sim.robot import ARM_JOINTS
+from baxter_sim.timescale import hermite_sample, segment_peaks
+from t2a_model.pose import joints_to_pose
+
+
+@pytest.fixture(scope="module")
+def rt() -> Retargeter:
+    return Retargeter()
+
+
+def random_sequence(rng, t=32, smooth=True) -> np.ndarray:
+    """A (T, 24) pose sequence of random bone directions: a random walk, or pure noise."""
+    v = rng.normal(size=(7, 3))
+    frames = []
+    for _ in range(t):
+        v = v + (rng.normal(scale=0.3, size=(7, 3)) if smooth else rng.normal(scale=5.0, size=(7, 3)))
+        u = v / np.linalg.norm(v, axis=1, keepdims=True)
+        frames.append(np.concatenate([rng.normal(scale=0.1, size=3), u.ravel()]))
+    return np.array(frames)
+
+
+def assert_within_limits(rt: Retargeter, traj, tol=1e-6):
+    t, q, v = traj.times, traj.positions, traj.velocities
+    assert traj.joint_names == ARM_JOINTS
+    assert np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(np.isfinite(t))
+    assert t[0] == 0.0 and np.all(np.diff(t) > 0), "times must start at 0 and strictly increase"
+    # exact Hermite peaks
+    vp, ap = segment_peaks(q, v, np.diff(t))
+    assert np.all(vp <= rt.max_velocity * (1 + tol)), (vp / rt.max_velocity).max()
+    assert np.all(ap <= rt.max_acceleration * (1 + tol)), (ap / rt.max_acceleration).max()
+    # independent check on dense samples: positions, and finite-difference velocity/acceleration
+    ts, qs, _, _ = hermite_sample(t, q, v, per_segment=40)
+    assert np.all(qs >= rt.lower - tol) and np.all(qs <= rt.upper + tol)
+    dt = np.diff(ts)[:, None]
+    vel = np.diff(qs, axis=0) / dt
+    assert np.all(np.abs(vel) <= rt.max_velocity * (1 + 1e-3))
+    acc = np.diff(vel, axis=0) / ((dt[1:] + dt[:-1]) / 2)
+    assert np.all(np.abs(acc) <= rt.max_acceleration * (1 + 2e-2))
+    # the URDF's own limit with the 0.9 safety factor
+    assert np.all(np.abs(v) <= 0.9 * rt.robot.limits.subset(ARM_JOINTS).velocity + 1e-9)
+
+
+def test_ik_round_trip(rt):
+    """Link directions of a reachable configuration are recovered by the IK."""
+    rng = np.random.default_rng(3)
+    ik = BoneIK(rt.robot)
+    for _ in range(10):
+        q = rng.uniform(rt.lower * 0.6, rt.upper * 0.6)
+        q[[3, 10]] = rng.uniform(0.4, 2.0, size=2)  # e1 bent: away from the straight-arm singularity
+        target = ik.link_directions(q)
+        sol = ik.solve(target, seed=None, max_iters=300)
+        cos = (ik.link_directions(sol) * target).sum(-1)
+        assert cos.min() > 0.995, cos
+        assert np.all(sol >= ik.lower) and np.all(sol <= ik.upper)
+
+
+@pytest.mark.parametrize("smooth", [True, False])
+def test_limits_random_sequences(rt, smooth):
+    rng = np.random.default_rng(11 if smooth else 12)
+    for _ in range(12):
+        poses = random_sequence(rng, t=int(rng.integers(2, 40)), smooth=smooth)
+        start = rng.uniform(rt.lower, rt.upper) if rng.random() < 0.5 else None
+        traj = rt.retarget(poses, start=start)
+        assert_within_limits(rt, traj)
+        assert traj.info["slowdown"] >= 1.0
+        assert traj.info["unrepaired_frames"] == []
+
+
+def test_limits_real_clips(rt, real_data):
+    from t2a_model.data import load_dataset
+
+    clips = load_dataset(real_data).clips
+    rng = np.random.default_rng(5)
+    cos = []
+    for i in rng.choice(len(clips), 25, replace=False):
+        poses = clips[i].action
+        traj = rt.retarget(poses)
+        assert_within_limits(rt, traj)
+        assert len(traj) == 32 and traj.info["unrepaired_frames"] == []
+        b = human_bones(poses)
+        for k in range(32):
+            cos.append((rt.ik.link_directions(traj.positions[k]) * b[k]).sum(-1))
+    assert np.mean(cos) >= 0.9
+
+
+def test_blend_from_arbitrary_start(rt):
+    rng = np.random.default_rng(7)
+    poses = random_sequence(rng, t=20)
+    plain = rt.retarget(poses)
+    for _ in range(5):
+        start = rng.uniform(rt.lower, rt.upper)
+        traj = rt.retarget(poses, start=dict(zip(ARM_JOINTS, start), head_pan=0.3))
+        assert_within_limits(rt, traj)
+        np.testing.assert_allclose(traj.positions[0], start)
+        np.testing.assert_allclose(traj.velocities[0], 0.0)
+        k = traj.info["frame_offset"]
+        assert k >= 1 and traj.info["blend_duration"] == pytest.approx(traj.times[k])
+        # after the blend the motion is the plain one, shifted in time
+        np.testing.assert_allclose(traj.positions[k:], plain.positions, atol=1e-12)
+        np.testing.assert_allclose(traj.times[k:] - traj.times[k], plain.times, atol=1e-12)
+    # a far start takes longer than a near one
+    near = rt.retarget(poses, start=plain.positions[0] + 0.01)
+    far = rt.retarget(poses, start=np.clip(plain.positions[0] + 1.0, rt.lower, rt.upper))
+    assert far.info["blend_duration"] > near.info["blend_duration"]
+    # a start outside the limits is clamped into them, and says so
+    out = rt.retarget(poses, start=rt.upper + 0.2)
+    assert out.info["start_clamped"] == pytest.approx(0.2)
+    assert_within_limits(rt, out)
+
+
+def _crossed_arms_pose() -> np.ndarray:
+    """Both hands reaching across to the other side at chest height: the forearms cross."""
+    j = np.zeros((8, 3))
+    j[1] = [0, 0, 0]  # neck
+    j[0] = [0, 0, 0.6]
+    j[2], j[5] = [0, -0.7, 0], [0, 0.7, 0]  # shoulders
+    j[3], j[6] = [0.6, -0.7, -0.3], [0.6, 0.7, -0.3]  # elbows forward, a bit down
+    j[4], j[7] = [0.7, 0.3, -0.3], [0.7, -0.3, -0.3]  # wrists across to the other side
+    return joints_to_pose(j)
+
+
+def test_collision_repair_on_crossed_arms(rt):
+    pose = _crossed_arms_pose()
+    raw = rt.ik.solve(human_bones(pose[None])[0], seed=None)
+    col = rt.collision
+    assert col.in_collision_exhaustive(rt.ik.full_q(raw)), "the constructed pose should collide before repair"
+    poses = np.repeat(pose[None], 5, axis=0)
+    traj = rt.retarget(poses)
+    assert traj.info["repaired_frames"] == [0, 1, 2, 3, 4]
+    assert traj.info["unrepaired_frames"] == []
+    assert traj.info["collision_pairs"], "the pairs that collided are reported"
+    for q in traj.positions:
+        assert not col.in_collision_exhaustive(rt.ik.full_q(q))
+    assert_within_limits(rt, traj)
+
+
+def test_broad_phase_agrees_with_exhaustive(rt):
+    rng = np.random.default_rng(9)
+    col = rt.collision
+    hits = 0
+    for _ in range(150):
+        q = rt.ik.full_q(rng.uniform(rt.lower, rt.upper))
+        fast = col.in_collision(q)
+        assert fast == col.in_collision_exhaustive(q)
+        hits += fast
+    assert 0 < hits < 150
+    assert not col.in_collision(rt.ik.full_q(rt.rest_posture))
+
+
+@pytest.mark.parametrize(
+    "bad, words",
+    [
+        (np.zeros((0, 24)), "empty"),
+        (np.zeros((32, 23)), "shape"),
+        (np.zeros(24), "shape"),
+        (np.full((4, 24), np.nan), "non-finite"),
+        (np.where(np.eye(4, 24) > 0, np.inf, 0.0), "non-finite"),
+    ],
+)
+def test_bad_input_is_rejected(rt, bad, words):
+    with pytest.raises(ValueError, match=words):
+        rt.retarget(bad)
+
+
+def test_bad_start_is_rejected(rt):
+    poses = random_sequence(np.random.default_rng(1), t=4)
+    with pytest.raises(ValueError, match="lacks joints"):
+        rt.retarget(poses, start={"right_s0": 0.0})
+    with pytest.raises(ValueError, match="14 values"):
+        rt.retarget(poses, start=np.zeros(7))
+    with pytest.raises(ValueError, match="non-finite"):
+        rt.retarget(poses, start=np.full(14, np.nan))

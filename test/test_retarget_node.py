@@ -1,0 +1,119 @@
+"""The t2a_retarget node over real ROS topics, started with ``python -m``."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from conftest import spin_until
+
+from baxter_sim.robot import ARM_JOINTS, load_baxter
+from baxter_sim.timescale import segment_peaks
+from t2a_ros.convert import msg_to_pose_sequence, msg_to_trajectory, pose_sequence_to_msg, trajectory_to_msg
+from baxter_sim.trajectory import Trajectory
+
+
+def _poses(seed=0, t=32):
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(7, 3))
+    out = []
+    for _ in range(t):
+        v = v + rng.normal(scale=0.2, size=(7, 3))
+        out.append(np.concatenate([np.zeros(3), (v / np.linalg.norm(v, axis=1, keepdims=True)).ravel()]))
+    return np.array(out)
+
+
+def test_convert_round_trip_and_errors():
+    p = _poses()
+    msg = pose_sequence_to_msg(p)
+    np.testing.assert_allclose(msg_to_pose_sequence(msg), p, atol=1e-6)
+    bad = pose_sequence_to_msg(p)
+    bad.data = list(bad.data)[:-1]
+    with pytest.raises(ValueError, match="data has 767"):
+        msg_to_pose_sequence(bad)
+    bad = pose_sequence_to_msg(p)
+    bad.layout.dim[1].label = "x"
+    with pytest.raises(ValueError, match="labels"):
+        msg_to_pose_sequence(bad)
+    traj = Trajectory(("a", "b"), np.arange(6.0).reshape(3, 2), np.zeros((3, 2)), np.array([0.0, 0.5, 1.25]))
+    back = msg_to_trajectory(trajectory_to_msg(traj))
+    assert back.joint_names == ("a", "b")
+    np.testing.assert_allclose(back.positions, traj.positions)
+    np.testing.assert_allclose(back.times, traj.times)
+
+
+@pytest.fixture
+def node_io(ros_node, launch):
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float32MultiArray
+    from trajectory_msgs.msg import JointTrajectory
+
+    from t2a_ros.status import STATUS_QOS, status_values
+
+    proc = launch("t2a_ros.retarget_node")
+    got = {"traj": [], "status": []}
+    rel = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    ros_node.create_subscription(JointTrajectory, "/baxter/joint_trajectory", got["traj"].append, rel)
+    ros_node.create_subscription(DiagnosticStatus, "/t2a/status",
+                                 lambda m: got["status"].append(status_values(m) | {"_name": m.name, "_msg": m.message}), STATUS_QOS)
+    pose_pub = ros_node.create_publisher(Float32MultiArray, "/t2a/pose_sequence", rel)
+    state_pub = ros_node.create_publisher(JointState, "/baxter/joint_states", rel)
+    ok = spin_until(ros_node, lambda: pose_pub.get_subscription_count() > 0 and state_pub.get_subscription_count() > 0, 30)
+    assert ok, "retarget node did not come up:\n" + proc.output()
+    return ros_node, proc, pose_pub, state_pub, got
+
+
+def test_node_retargets_from_joint_state(node_io):
+    from sensor_msgs.msg import JointState
+
+    node, proc, pose_pub, state_pub, got = node_io
+    lim = load_baxter(with_collision=False).limits.subset(ARM_JOINTS)
+    start = np.clip(np.linspace(-0.5, 0.5, 14), lim.lower, lim.upper)
+    js = JointState(name=["head_pan", *ARM_JOINTS], position=[0.0, *start.tolist()], velocity=[0.0] * 15, effort=[0.0] * 15)
+    # the node keeps the latest state; send a few so one surely arrives before the poses
+    for _ in range(5):
+        state_pub.publish(js)
+        spin_until(node, lambda: False, 0.05)
+    pose_pub.publish(pose_sequence_to_msg(_poses(1)))
+    assert spin_until(node, lambda: got["traj"] and got["status"], 20), proc.output()
+    msg = got["traj"][0]
+    assert msg.header.stamp.sec == 0 and msg.header.stamp.nanosec == 0
+    assert list(msg.joint_names) == list(ARM_JOINTS)
+    assert all(len(p.positions) == 14 and len(p.velocities) == 14 for p in msg.points)
+    traj = msg_to_trajectory(msg)
+    np.testing.assert_allclose(traj.positions[0], start, atol=1e-9)  # starts at the robot's state
+    vp, _ = segment_peaks(traj.positions, traj.velocities, np.diff(traj.times))
+    assert np.all(vp <= 0.9 * lim.velocity * (1 + 1e-6))
+    st = got["status"][-1]
+    assert st["_name"] == "t2a_retarget" and st["stage"] == "retargeted", st
+    assert proc.alive()
+
+
+def test_node_rejects_bad_input_and_stays_alive(node_io):
+    node, proc, pose_pub, _, got = node_io
+    wrong_size = pose_sequence_to_msg(_poses(2))
+    wrong_size.data = list(wrong_size.data)[:100]
+    nan = pose_sequence_to_msg(_poses(3))
+    d = list(nan.data)
+    d[30] = math.nan
+    nan.data = d
+    empty = pose_sequence_to_msg(np.zeros((0, 24)))
+    wrong_layout = pose_sequence_to_msg(_poses(4))
+    wrong_layout.layout.dim = wrong_layout.layout.dim[:1]
+    cases = [(wrong_size, "data has 100"), (nan, "non-finite"), (empty, "empty"), (wrong_layout, "2 dimensions")]
+    for k, (msg, words) in enumerate(cases):
+        pose_pub.publish(msg)
+        assert spin_until(node, lambda: len(got["status"]) > k, 15), proc.output()
+        st = got["status"][k]
+        assert st["stage"] == "rejected" and words in st["reason"], st
+    spin_until(node, lambda: False, 0.5)
+    assert got["traj"] == [], "nothing is published for bad input"
+    assert proc.alive()
+    assert "non-finite" in proc.output() and "data has 100" in proc.output()
+    # and it still works afterwards
+    pose_pub.publish(pose_sequence_to_msg(_poses(5)))
+    assert spin_until(node, lambda: got["traj"] and len(got["status"]) > len(cases), 20), proc.output()
+    assert got["status"][-1]["stage"] == "retargeted"
