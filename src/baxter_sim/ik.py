@@ -44,9 +44,9 @@ POSTURE_LEFT = POSTURE_RIGHT * np.array([-1, 1, -1, 1, -1, 1, -1])
 class IKConfig:
     damping: float = 0.02  #: lambda of the damped least squares (m)
     posture_weight: float = 1e-3  #: w of the posture term (m^2 / rad^2)
-    max_iters: int = 30  #: iteration cap per frame
-    first_frame_iters: int = 120  #: iteration cap for a frame solved from the posture seed
-    step_tol: float = 1e-4  #: stop when the largest joint step is below this (rad)
+    max_iters: int = 10  #: iteration cap per warm-started frame
+    first_frame_iters: int = 40  #: iteration cap for a frame solved from the posture seed
+    step_tol: float = 3e-3  #: stop when the largest joint step is below this (rad)
     limit_margin: float = 1e-3  #: stay this far inside the URDF position limits (rad)
     max_step: float = 0.25  #: largest joint change of one iteration (rad)
 
