@@ -43,9 +43,14 @@ class StatusReporter:
         msg.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
         self._pub.publish(msg)
         log = self._node.get_logger()
-        (log.error if level == DiagnosticStatus.ERROR else log.warning if level == DiagnosticStatus.WARN else log.info)(
-            f"[{stage}] {message}" + (f" (sentence: {sentence!r})" if sentence else "")
-        )
+        text = f"[{stage}] {message}" + (f" (sentence: {sentence!r})" if sentence else "")
+        # one call site per severity: rclpy refuses a second severity from the same line
+        if level == DiagnosticStatus.ERROR:
+            log.error(text)
+        elif level == DiagnosticStatus.WARN:
+            log.warning(text)
+        else:
+            log.info(text)
         return msg
 
 
