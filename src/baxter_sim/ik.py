@@ -44,6 +44,7 @@ POSTURE_LEFT = POSTURE_RIGHT * np.array([-1, 1, -1, 1, -1, 1, -1])
 class IKConfig:
     damping: float = 0.02  #: lambda of the damped least squares (m)
     posture_weight: float = 1e-3  #: w of the posture term (m^2 / rad^2)
+    smooth_weight: float = 0.01  #: weight (m^2 / rad^2) pulling toward the warm-start seed (the previous frame)
     max_iters: int = 10  #: iteration cap per warm-started frame
     first_frame_iters: int = 40  #: iteration cap for a frame solved from the posture seed
     step_tol: float = 3e-3  #: stop when the largest joint step is below this (rad)
@@ -128,9 +129,11 @@ class BoneIK:
         targets[:, 1] = self.forearm_length * bones[:, 1]
         targets = targets.reshape(2, 6)
         q = self._q.copy()
-        lam = cfg.damping**2 + cfg.posture_weight
+        ws = cfg.smooth_weight if seed is not None else 0.0
+        lam = cfg.damping**2 + cfg.posture_weight + ws
         eye = np.eye(7) * lam
         posture = self.posture.reshape(2, 7)
+        prev = qa.reshape(2, 7).copy()
         lower, upper = self.lower.reshape(2, 7), self.upper.reshape(2, 7)
         qa = qa.reshape(2, 7)
         jids = self._point_ids
@@ -157,7 +160,7 @@ class BoneIK:
                 J[a, 3:] = Jw - Je
             r = targets - r
             Jt = J.transpose(0, 2, 1)
-            g = (Jt @ r[..., None])[..., 0] + cfg.posture_weight * (posture - qa)
+            g = (Jt @ r[..., None])[..., 0] + cfg.posture_weight * (posture - qa) + ws * (prev - qa)
             dq = np.linalg.solve(Jt @ J + eye, g[..., None])[..., 0]
             # Active set: a joint at a limit that the step pushes further out is frozen
             # and the step re-solved without it, so the other joints compensate.
