@@ -575,7 +575,7 @@ def resolve_pose(pose, limits: JointLimits | None = None) -> np.ndarray:
 class RealTimeRunner:
     """Steps a :class:`BaxterSim` in a thread, paced to the wall clock (real-time factor 1)
     or unpaced, and calls ``on_tick(sim)`` every ``tick_period`` sim seconds, in that
-    thread, between steps (a consistent state).
+    thread, between steps (a consistent state), as soon as that sim time is due.
 
     When the thread falls behind the wall clock it catches up by stepping without sleeping
     (never more than ``max_lag`` s behind: beyond that it drops the lag, as Gazebo does).
@@ -589,6 +589,8 @@ class RealTimeRunner:
         self.on_tick = on_tick
         self.max_lag = max_lag
         self._stop = threading.Event()
+        self._wall0 = time.monotonic()
+        self._sim0 = sim.time
         self._thread = threading.Thread(target=self._loop, name="baxter_sim", daemon=True)
         self.error: BaseException | None = None
 
@@ -605,60 +607,26 @@ class RealTimeRunner:
     def running(self) -> bool:
         return self._thread.is_alive()
 
+    def due(self, sim_time: float) -> float:
+        """The ``time.monotonic()`` at which sim time ``sim_time`` is due (real time only)."""
+        return self._wall0 + (sim_time - self._sim0)
+
     def _loop(self) -> None:
         sim = self.sim
-        wall0 = time.monotonic()
-        sim0 = sim.time
+        self._wall0 = time.monotonic()
+        self._sim0 = sim.time
         try:
             while not self._stop.is_set():
                 sim.step(self.steps_per_tick)
-                if self.on_tick is not None:
-                    self.on_tick(sim)
                 if self.real_time:
-                    due = wall0 + (sim.time - sim0)  # wall time at which this sim time is due
-                    lag = time.monotonic() - due
+                    lag = time.monotonic() - self.due(sim.time)
                     if lag < 0:
                         self._stop.wait(-lag)
                     elif lag > self.max_lag:  # far behind: re-anchor instead of racing
-                        wall0 += lag
+                        self._wall0 += lag
                 else:
                     time.sleep(0)  # let other threads take the GIL
+                if self.on_tick is not None:
+                    self.on_tick(sim)
         except BaseException as exc:  # reported to the owner, never silently lost
             self.error = exc
-
-
-# --------------------------------------------------------------------------- test motions
-
-
-def random_trajectory(rng: np.random.Generator, *, joint_names: Sequence[str] | None = None,
-                      knots: int = 6, knot_spacing: float = 0.8, margin: float = 0.15,
-                      speed_fraction: float = 0.6, start: np.ndarray | None = None,
-                      rate: float = 10.0, limits: JointLimits | None = None) -> Trajectory:
-    """A smooth random in-limit trajectory for the arm joints (default: all 14), sampled at
-    ``rate`` points per second with Hermite velocities, for tests and measurements.
-
-    ``knots`` random positions ``knot_spacing`` s apart inside the limits (shrunk by
-    ``margin`` rad), joined by a clamped cubic spline; the time is stretched until no joint
-    exceeds ``speed_fraction`` of its URDF velocity limit. ``start`` (J,) is knot 0.
-    """
-    from scipy.interpolate import CubicSpline
-    from .robot import ARM_JOINTS
-
-    limits = limits or joint_limits()
-    names = tuple(joint_names or ARM_JOINTS)
-    sub = limits.subset(names)
-    lo, hi = sub.lower + margin, sub.upper - margin
-    K = rng.uniform(lo, hi, size=(knots, len(names)))
-    if start is not None:
-        K[0] = np.clip(start, sub.lower, sub.upper)
-    tk = np.arange(knots) * knot_spacing
-    spline = CubicSpline(tk, K, bc_type="clamped")
-    ts = np.linspace(0, tk[-1], 2001)
-    peak = np.max(np.abs(spline(ts, 1)) / sub.velocity, axis=0).max()
-    stretch = max(1.0, peak / speed_fraction)
-    duration = tk[-1] * stretch
-    n = int(math.ceil(duration * rate)) + 1
-    t = np.linspace(0, duration, n)
-    q = np.clip(spline(t / stretch), sub.lower, sub.upper)
-    v = spline(t / stretch, 1) / stretch
-    return Trajectory(names, q, v, t, {"stretch": stretch})

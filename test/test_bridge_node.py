@@ -1,0 +1,232 @@
+"""baxter_bridge over real ROS topics: the node runs as ``python -m t2a_ros.bridge_node``
+with real pybullet and the real URDF; the test talks to it through an rclpy node."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+from builtin_interfaces.msg import Duration  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
+
+from baxter_sim.robot import joint_limits  # noqa: E402
+from conftest import spin_until  # noqa: E402
+from t2a_ros.status import STATUS_QOS, status_values  # noqa: E402
+
+MODULE = "t2a_ros.bridge_node"
+LIMITS = joint_limits()
+
+
+class Probe:
+    """Records /baxter/joint_states and /t2a/status; publishes /baxter/joint_trajectory."""
+
+    def __init__(self, node):
+        self.node = node
+        self.states: list[tuple[float, JointState]] = []
+        self.status: list[dict] = []
+        node.create_subscription(JointState, "/baxter/joint_states", self._on_state, 100)
+        node.create_subscription(DiagnosticStatus, "/t2a/status", self._on_status, STATUS_QOS)
+        self.pub = node.create_publisher(JointTrajectory, "/baxter/joint_trajectory", 10)
+
+    def _on_state(self, msg):
+        self.states.append((time.monotonic(), msg))
+
+    def _on_status(self, msg):
+        if msg.name == "baxter_bridge":
+            self.status.append(status_values(msg) | {"message": msg.message, "level": msg.level})
+
+    def wait_ready(self, proc, timeout=25.0):
+        ok = spin_until(self.node, lambda: len(self.states) >= 5 and self.pub.get_subscription_count() > 0
+                        or not proc.alive(), timeout)
+        assert ok and proc.alive(), "bridge did not come up:\n" + proc.output()
+
+    def position(self, name: str) -> float:
+        msg = self.states[-1][1]
+        return msg.position[list(msg.name).index(name)]
+
+    def positions(self) -> dict[str, float]:
+        msg = self.states[-1][1]
+        return dict(zip(msg.name, msg.position))
+
+    def send(self, names, points, stamp=None):
+        """points: list of (time_from_start s, positions, velocities or [])."""
+        msg = JointTrajectory()
+        msg.joint_names = list(names)
+        if stamp is not None:
+            msg.header.stamp = stamp
+        for t, q, v in points:
+            pt = JointTrajectoryPoint()
+            pt.positions = [float(x) for x in q]
+            pt.velocities = [float(x) for x in v]
+            ns = int(round(t * 1e9)) if math.isfinite(t) else 0
+            pt.time_from_start = Duration(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+            msg.points.append(pt)
+        self.pub.publish(msg)
+
+    def wait_stage(self, stage: str, count: int = 1, timeout: float = 10.0) -> dict:
+        ok = spin_until(self.node, lambda: sum(s["stage"] == stage for s in self.status) >= count, timeout)
+        assert ok, f"no status {stage!r} (got {self.status})"
+        return [s for s in self.status if s["stage"] == stage][count - 1]
+
+    def spin_for(self, seconds: float) -> None:
+        spin_until(self.node, lambda: False, seconds)
+
+
+def start(launch, *params: str):
+    args = ["--ros-args", "-p", "start_pose:=neutral"]
+    for prm in params:
+        args += ["-p", prm]
+    return launch(MODULE, *args)
+
+
+def test_publishes_every_joint_at_100_hz(ros_node, launch):
+    proc = start(launch, "rate:=100.0")
+    probe = Probe(ros_node)
+    probe.wait_ready(proc)
+    probe.states.clear()
+    probe.spin_for(2.5)
+    recv = np.array([t for t, _ in probe.states])
+    stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for _, m in probe.states])
+    assert len(recv) >= 200, f"{len(recv)} joint states in 2.5 s"
+    rate_recv = 1.0 / np.median(np.diff(recv))
+    rate_stamp = 1.0 / np.median(np.diff(stamps))
+    assert rate_recv >= 90.0, f"median receive rate {rate_recv:.1f} Hz"
+    assert 95.0 <= rate_stamp <= 105.0, f"median stamp rate {rate_stamp:.1f} Hz"
+    assert abs(stamps[-1] - time.time()) < 1.0, "stamps are not wall-clock ROS time"
+    msg = probe.states[-1][1]
+    assert tuple(msg.name) == LIMITS.names
+    assert len(msg.position) == len(msg.velocity) == len(msg.effort) == 19
+    # the arm holds against gravity: s1 carries most of the arm's weight
+    assert abs(msg.effort[list(msg.name).index("left_s1")]) > 10.0
+    assert probe.position("right_s1") == pytest.approx(-0.55, abs=0.01)
+
+
+def test_trajectory_reaches_goal_and_reports(ros_node, launch):
+    proc = start(launch)
+    probe = Probe(ros_node)
+    probe.wait_ready(proc)
+    names = ["right_s0", "right_e1", "left_w1", "head_pan"]
+    q0 = np.array([probe.positions()[n] for n in names])
+    goal = np.array([-0.6, 1.6, 0.4, 0.5])
+    mid = (q0 + goal) / 2
+    vmid = (goal - q0) / 1.5 * 0.75
+    probe.send(names, [(0.75, mid, vmid), (1.5, goal, [0, 0, 0, 0])])
+    ex = probe.wait_stage("executing", timeout=5)
+    done = probe.wait_stage("done", timeout=8)
+    assert done["outcome"] == "succeeded" and done["trajectory"] == ex["trajectory"]
+    assert float(done["rms_error"]) < 0.02
+    probe.spin_for(0.2)
+    got = np.array([probe.positions()[n] for n in names])
+    np.testing.assert_allclose(got, goal, atol=0.01)
+    # joints not in the trajectory held their start pose
+    assert probe.position("left_s1") == pytest.approx(-0.55, abs=0.01)
+
+
+def test_preemption_continues_without_a_jump(ros_node, launch):
+    proc = start(launch)
+    probe = Probe(ros_node)
+    probe.wait_ready(proc)
+    # right_w0 may move at 4 rad/s: a jump in the setpoint would show as a burst at that speed
+    probe.send(["right_w0"], [(4.0, [1.0], [])])  # linear, 0.25 rad/s
+    probe.wait_stage("executing", timeout=5)
+    probe.spin_for(1.0)
+    probe.states.clear()
+    q_at = probe.position("right_w0") if probe.states else None
+    probe.send(["right_w0"], [(1.0, [-0.5], [0.0])])  # back the other way, cubic from the current state
+    probe.wait_stage("executing", count=2, timeout=5)
+    first = probe.wait_stage("done", timeout=5)
+    assert first["outcome"] == "preempted"
+    second = probe.wait_stage("done", count=2, timeout=5)
+    assert second["outcome"] == "succeeded"
+    probe.spin_for(0.1)
+    q = np.array([m.position[list(m.name).index("right_w0")] for _, m in probe.states])
+    stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for _, m in probe.states])
+    assert q_at is None or q[0] == pytest.approx(q_at, abs=0.05)
+    assert q[0] > 0.15, f"first trajectory should have moved w0 to about 0.25, at {q[0]:.3f}"
+    speed = np.abs(np.diff(q)) / np.diff(stamps)
+    # the cubic from (0.25 rad, 0.25 rad/s) to -0.5 in 1 s peaks at about 1.2 rad/s
+    assert speed.max() < 1.8, f"joint jumped: {speed.max():.2f} rad/s"
+    assert q[-1] == pytest.approx(-0.5, abs=0.01)
+
+
+REJECTIONS = [
+    ("unknown joint", ["right_s0", "right_elbow"], [(1.0, [0.1, 0.2], [])], "unknown joint"),
+    ("duplicate", ["right_s0", "right_s0"], [(1.0, [0.1, 0.1], [])], "duplicate"),
+    ("positions length", ["right_s0", "right_e1"], [(1.0, [0.1], [])], "positions of point 0 has 1 values"),
+    ("velocities length", ["right_s0"], [(0.5, [0.1], [0.0]), (1.0, [0.2], [0.0, 0.0])], "velocities of point 1"),
+    ("time not increasing", ["right_s0"], [(1.0, [0.1], []), (1.0, [0.2], [])], "strictly increasing"),
+    ("time going back", ["right_s0"], [(1.0, [0.1], []), (0.5, [0.2], [])], "strictly increasing"),
+    ("nan position", ["right_s0"], [(1.0, [float("nan")], [])], "NaN or inf"),
+    ("inf velocity", ["right_s0"], [(1.0, [0.1], [float("inf")])], "NaN or inf"),
+    ("over the limit", ["right_s0", "right_e1"], [(1.0, [0.1, 2.8], [])], "right_e1"),
+    ("under the limit", ["left_s1"], [(1.0, [-2.5], [])], "outside its URDF limits"),
+    ("no points", ["right_s0"], [], "no points"),
+]
+
+
+def test_every_invalid_trajectory_is_rejected_and_robot_holds(ros_node, launch):
+    proc = start(launch)
+    probe = Probe(ros_node)
+    probe.wait_ready(proc)
+    before = probe.positions()
+    for i, (case, names, points, words) in enumerate(REJECTIONS, start=1):
+        probe.send(names, points)
+        st = probe.wait_stage("rejected", count=i, timeout=5)
+        assert words in st["reason"], f"{case}: reason {st['reason']!r} does not say {words!r}"
+        assert st["level"] == DiagnosticStatus.ERROR
+    probe.spin_for(0.3)
+    assert proc.alive(), proc.output()
+    assert not any(s["stage"] in ("executing", "done") for s in probe.status), probe.status
+    after = probe.positions()
+    drift = max(abs(after[n] - before[n]) for n in before)
+    assert drift < 1e-3, f"robot moved by {drift:.4f} after rejected trajectories"
+    assert "trajectory rejected" in proc.output()
+    # and it still executes a valid one afterwards
+    probe.send(["right_s0"], [(0.5, [before["right_s0"] + 0.2], [])])
+    assert probe.wait_stage("done", timeout=5)["outcome"] == "succeeded"
+
+
+def test_sim_time_publishes_clock_unpaced(ros_node, launch):
+    proc = start(launch, "sim_time:=true", "real_time:=false")
+    probe = Probe(ros_node)
+    clocks = []
+    ros_node.create_subscription(Clock, "/clock", lambda m: clocks.append(m.clock.sec + 1e-9 * m.clock.nanosec), 100)
+    probe.wait_ready(proc)
+    assert spin_until(ros_node, lambda: len(clocks) > 0, 5.0), "no /clock"
+    t0, c0 = time.monotonic(), clocks[-1]
+    probe.spin_for(1.0)
+    wall, simulated = time.monotonic() - t0, clocks[-1] - c0
+    assert simulated > 1.5 * wall, f"unpaced sim ran {simulated:.2f} s in {wall:.2f} s of wall time"
+    stamp = probe.states[-1][1].header.stamp
+    assert stamp.sec + 1e-9 * stamp.nanosec < 1e6, "joint states are not stamped with sim time"
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_clean_exit_on_signal(ros_node, launch, sig):
+    proc = start(launch)
+    probe = Probe(ros_node)
+    probe.wait_ready(proc)
+    code = proc.stop(sig, timeout=10)
+    assert code == 0, proc.output()
+    assert proc.proc.poll() is not None
+    with pytest.raises(ProcessLookupError):  # nothing left in its process group
+        os.killpg(proc.pid, 0)
+
+
+def test_bad_start_pose_fails_with_message(launch):
+    proc = launch(MODULE, "--ros-args", "-p", "start_pose:=sitting")
+    deadline = time.monotonic() + 20
+    while proc.alive() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not proc.alive()
+    assert proc.proc.returncode == 2
+    assert "unknown pose 'sitting'" in proc.output()
