@@ -342,11 +342,12 @@ class BaxterSim:
             return tid
 
     def _start(self, traj: Trajectory, tid: int, t_now: float) -> None:
+        idx = np.array([self.limits.index(n) for n in traj.joint_names])
         if self._plan is not None:
             self._finish("preempted")
-            # joints of the old trajectory hold their setpoint from here on
-            self._v_des[:] = 0.0
-        idx = np.array([self.limits.index(n) for n in traj.joint_names])
+            # joints of the old trajectory that the new one leaves out hold their setpoint
+            others = np.setdiff1d(np.arange(len(self._v_des)), idx)
+            self._v_des[others] = 0.0
         t_rel = traj.times
         q, v = traj.positions, (traj.velocities if has_velocities(traj) else None)
         if t_rel[0] > 0:  # a first segment from the current setpoint
@@ -630,3 +631,41 @@ class RealTimeRunner:
                     self.on_tick(sim)
         except BaseException as exc:  # reported to the owner, never silently lost
             self.error = exc
+
+
+# --------------------------------------------------------------------------- test motions
+
+
+def random_trajectory(rng: np.random.Generator, *, joint_names: Sequence[str] | None = None,
+                      knots: int = 6, knot_spacing: float = 0.8, margin: float = 0.15,
+                      speed_fraction: float = 0.6, start: np.ndarray | None = None,
+                      rate: float = 10.0, limits: JointLimits | None = None) -> Trajectory:
+    """A smooth random in-limit trajectory for the arm joints (default: all 14), sampled at
+    ``rate`` points per second with Hermite velocities, for tests and measurements.
+
+    ``knots`` random positions ``knot_spacing`` s apart inside the limits (shrunk by
+    ``margin`` rad), joined by a clamped cubic spline; the time is stretched until no joint
+    exceeds ``speed_fraction`` of its URDF velocity limit. ``start`` (J,) is knot 0.
+    """
+    from scipy.interpolate import CubicSpline
+
+    from .robot import ARM_JOINTS
+
+    limits = limits or joint_limits()
+    names = tuple(joint_names or ARM_JOINTS)
+    sub = limits.subset(names)
+    lo, hi = sub.lower + margin, sub.upper - margin
+    K = rng.uniform(lo, hi, size=(knots, len(names)))
+    if start is not None:
+        K[0] = np.clip(start, sub.lower, sub.upper)
+    tk = np.arange(knots) * knot_spacing
+    spline = CubicSpline(tk, K, bc_type="clamped")
+    ts = np.linspace(0, tk[-1], 2001)
+    peak = np.max(np.abs(spline(ts, 1)) / sub.velocity, axis=0).max()
+    stretch = max(1.0, peak / speed_fraction)
+    duration = tk[-1] * stretch
+    n = int(math.ceil(duration * rate)) + 1
+    t = np.linspace(0, duration, n)
+    q = np.clip(spline(t / stretch), sub.lower, sub.upper)
+    v = spline(t / stretch, 1) / stretch
+    return Trajectory(names, q, v, t, {"stretch": stretch})
