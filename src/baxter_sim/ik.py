@@ -15,11 +15,17 @@ i.e. elbow and wrist position targets *relative to the robot's own shoulder*, wi
 human directions scaled to Baxter's upper-arm (0.371 m) and forearm (0.374 m) lengths.
 Each iteration runs Pinocchio's ``computeJointJacobians`` (forward kinematics and all
 joint Jacobians at once) and reads the point Jacobians with ``getJointJacobian`` in the
-``LOCAL_WORLD_ALIGNED`` frame; the step is damped least squares with a posture term::
+``LOCAL_WORLD_ALIGNED`` frame; the step is damped least squares with a posture term
+and a smoothness term toward the warm start q_prev (the previous frame)::
 
-    dq = (J^T J + (lambda^2 + w) I)^-1 (J^T r + w (q_posture - q))
+    dq = (J^T J + (lambda^2 + w + w_s) I)^-1 (J^T r + w (q_posture - q) + w_s (q_prev - q))
 
-then q is clamped to the URDF position limits (minus a small inner margin, rad). Both
+The smoothness term keeps the elbow twist (e0) from swinging when the arm is nearly
+straight and the bend plane is ill-defined, which would otherwise force a large slow-down.
+
+A joint at a limit that the step pushes outward is frozen for that step (active set),
+the step is capped at ``max_step`` rad (trust region), and q is clamped to the URDF
+position limits (minus a small inner margin, rad). Both
 arms are independent 7-DOF chains and are solved as two 7x7 systems per iteration.
 Wrist joints w1 and w2 do not move the three points, so the posture term holds them.
 """
@@ -183,7 +189,3 @@ class BoneIK:
         qa = qa.reshape(14)
         self.iterations = n
         return qa
-
-
-def arm_names(side: str) -> tuple[str, ...]:
-    return arm_joint_names(side)
