@@ -92,5 +92,9 @@ def train_embedding(sentences: Iterable[str], dim: int = EMBED_DIM, seed: int = 
     ft.build_vocab(corpus_iterable=corpus)
     ft.train(corpus_iterable=corpus, total_examples=len(corpus), epochs=epochs)
     kv = ft.wv
-    return WordEmbedding(list(kv.index_to_key), np.asarray(kv.vectors, np.float32),
-                         np.asarray(kv.vectors_ngrams, np.float32))
+    # Scale so that in-vocabulary words have unit length on average: the reconstruction
+    # term a2/T_i sum ||e_t - e'_t||^2 of L_a then weighs like the action term (raw
+    # FastText vectors made it ~7x larger and stage 1 learnt only the mean action).
+    scale = 1.0 / float(np.linalg.norm(kv.vectors, axis=1).mean())
+    return WordEmbedding(list(kv.index_to_key), np.asarray(kv.vectors * scale, np.float32),
+                         np.asarray(kv.vectors_ngrams * scale, np.float32))

@@ -88,6 +88,8 @@ class Text2Action:
     @torch.inference_mode()
     def generate_with_info(self, sentence: str | Sequence[str], num_samples: int = 1, seed: int | None = None) -> Generation:
         single = isinstance(sentence, str)
+        if not single and not isinstance(sentence, (list, tuple)):
+            raise ValueError(f"sentence must be a string or a list of strings, got {type(sentence).__name__}")
         sentences = [sentence] if single else list(sentence)
         if not sentences:
             raise ValueError("no sentences given")
@@ -117,6 +119,7 @@ class Text2Action:
     def generate(self, sentence: str | Sequence[str], num_samples: int = 1, seed: int | None = None) -> np.ndarray:
         """(num_samples, 32, 24) float32 actions for a sentence; (len, num_samples, 32, 24) for a list.
 
-        Bone vectors are unit length; the same seed gives the same actions.
+        Bone vectors are unit length; the same seed gives the same z and so the same actions
+        (bit for bit with one torch thread; to about 1e-6 where threaded BLAS sums vary).
         """
         return self.generate_with_info(sentence, num_samples, seed).actions

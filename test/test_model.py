@@ -1,0 +1,192 @@
+"""The Text2Action networks, training and sampling: shapes, masking, a tiny real training
+run on fixture data, checkpoint round trip, determinism and bad input."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from t2a_model.model import (Attention, Autoencoder, Discriminator, Generator, T2AConfig, TextEncoder,
+                             autoencoder_loss)
+from test_data import write_clip
+
+TINY = T2AConfig(n=32, n_x_proj=32, n_e_proj=16, n_e=16)
+
+
+def test_shapes():
+    torch.manual_seed(0)
+    E, G, D = TextEncoder(TINY), Generator(TINY), Discriminator(TINY)
+    e = torch.randn(3, 7, TINY.n_e)
+    mask = torch.ones(3, 7, dtype=torch.bool)
+    h = E(e)
+    assert h.shape == (3, 7, TINY.n)
+    x = G(h, mask, torch.randn(3, TINY.T_o, TINY.n_z))
+    assert x.shape == (3, 32, 24)
+    assert D(x, h, mask).shape == (3,)
+    ae = Autoencoder(TINY)
+    xh, eh = ae(e, mask)
+    assert xh.shape == (3, 32, 24) and eh.shape == e.shape
+
+
+def test_attention_masks_padding():
+    torch.manual_seed(0)
+    att = Attention(8, 8, 8)
+    h = torch.randn(2, 5, 8)
+    mask = torch.tensor([[1, 1, 1, 0, 0], [1, 1, 1, 1, 1]], dtype=torch.bool)
+    c, alpha = att(torch.randn(2, 8), h, att.keys(h), mask)
+    assert torch.all(alpha[0, 3:] == 0)
+    torch.testing.assert_close(alpha.sum(-1), torch.ones(2))
+    # padding content cannot leak into the generated action
+    E, G = TextEncoder(TINY), Generator(TINY)
+    e = torch.randn(1, 4, TINY.n_e)
+    padded = torch.cat([e, 100 * torch.randn(1, 3, TINY.n_e)], dim=1)
+    m4, m7 = torch.ones(1, 4, dtype=torch.bool), torch.tensor([[1, 1, 1, 1, 0, 0, 0]], dtype=torch.bool)
+    torch.testing.assert_close(G(E(e), m4), G(E(padded), m7))
+
+
+def test_autoencoder_loss_ignores_padded_words():
+    e = torch.randn(2, 4, 3)
+    eh = e.clone()
+    eh[:, 3] += 10.0
+    mask = torch.tensor([[1, 1, 1, 0], [1, 1, 1, 0]], dtype=torch.bool)
+    x = torch.randn(2, 32, 24)
+    L, lx, le = autoencoder_loss(x, x, e, eh, mask)
+    assert float(L) == 0.0
+    L, lx, le = autoencoder_loss(x, x + 1.0, e, e, mask)
+    assert abs(float(lx) - 24.0) < 1e-4 and abs(float(L) - 24.0) < 1e-4
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """A real two-stage run of the training script on fixture data with a tiny network."""
+    root = tmp_path_factory.mktemp("t2a_fixture")
+    rng = np.random.default_rng(0)
+    data = root / "data"
+    words = ["wave", "drink", "dance", "clap", "point", "lift"]
+    n = 1
+    t = np.linspace(0, 2 * np.pi, 32)
+    for g, w in enumerate(words):
+        for k in range(6):
+            pose = np.tile(rng.normal(size=(24, 1)) * 0.1, (1, 32))
+            pose[6:9] += np.sin(t * (g + 1)) * 0.5  # a distinct motion per verb
+            write_clip(data, n, [f"a man is going to {w} now", f"someone will {w}"], rng, pose=pose)
+            n += 1
+    run = root / "run"
+    cmd = [sys.executable, "-m", "t2a_model.train", "--data", str(data), "--run-dir", str(run), "--tiny",
+           "--schedule", "cpu", "--epochs1", "12", "--epochs2", "2", "--checkpoint-every", "4",
+           "--batch", "8", "--lr1", "3e-3", "--export", str(root / "models")]
+    res = subprocess.run(cmd, capture_output=True, text=True, env={**__import__("os").environ, "T2A_CACHE": str(root / "cache")})
+    assert res.returncode == 0, res.stderr[-3000:]
+    return root, run, res
+
+
+def test_tiny_training_stage1_loss_falls(tiny_run):
+    root, run, _ = tiny_run
+    import csv
+
+    rows = list(csv.DictReader(open(run / "losses.csv")))
+    s1 = [float(r["loss"]) for r in rows if r["stage"] == "1"]
+    assert len(s1) == 12
+    assert s1[-1] < 0.7 * s1[0], s1
+    s2 = [r for r in rows if r["stage"] == "2"]
+    assert len(s2) == 2 and all(float(r["d_loss"]) > 0 for r in s2)
+    assert (run / "losses.png").stat().st_size > 1000
+    for f in ("stage1.pt", "stage1_best.pt", "stage2.pt", "stage2_best.pt"):
+        assert (run / f).is_file()
+
+
+def test_resume_continues_from_checkpoint(tiny_run, tmp_path):
+    root, run, _ = tiny_run
+    import shutil
+
+    run2 = tmp_path / "run"
+    shutil.copytree(run, run2)
+    cmd = [sys.executable, "-m", "t2a_model.train", "--data", str(root / "data"), "--run-dir", str(run2), "--tiny",
+           "--schedule", "cpu", "--epochs1", "14", "--epochs2", "3", "--checkpoint-every", "1", "--batch", "8",
+           "--resume"]
+    res = subprocess.run(cmd, capture_output=True, text=True, env={**__import__("os").environ, "T2A_CACHE": str(root / "cache")})
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "stage 1: resumed at epoch 12" in res.stderr and "stage 2: resumed at epoch 2" in res.stderr
+    import csv
+
+    rows = list(csv.DictReader(open(run2 / "losses.csv")))
+    assert [int(r["epoch"]) for r in rows if r["stage"] == "1"] == list(range(1, 15))
+
+
+def test_exported_model_round_trip_and_determinism(tiny_run):
+    from t2a_model import Text2Action
+
+    root, _, _ = tiny_run
+    gan = Text2Action.load(root / "models" / "t2a_gan")
+    a = gan.generate("a man is going to wave now", num_samples=3, seed=7)
+    b = gan.generate("a man is going to wave now", num_samples=3, seed=7)
+    assert a.shape == (3, 32, 24) and a.dtype == np.float32
+    # same seed, same z: equal up to the last bits of multi-threaded BLAS sums
+    np.testing.assert_allclose(a, b, atol=1e-5)
+    assert not np.allclose(a[0], a[1], atol=1e-3), "different z gave identical samples"
+    bones = a.reshape(3, 32, 8, 3)[..., 1:, :]
+    np.testing.assert_allclose(np.linalg.norm(bones, axis=-1), 1.0, atol=1e-5)
+    many = gan.generate(["someone will clap", "someone will dance"], num_samples=2, seed=1)
+    assert many.shape == (2, 2, 32, 24)
+    base = Text2Action.load(root / "models" / "t2a_baseline")
+    assert base.kind == "baseline"
+    s = base.generate("someone will clap", num_samples=2, seed=3)
+    np.testing.assert_allclose(s[0], s[1], atol=1e-5)  # the likelihood baseline ignores z
+    meta = json.loads((root / "models" / "t2a_gan" / "config.json").read_text())
+    assert meta["kind"] == "gan" and "provenance" in meta
+
+
+def test_oov_words_are_reported(tiny_run):
+    from t2a_model import Text2Action
+
+    root, _, _ = tiny_run
+    gan = Text2Action.load(root / "models" / "t2a_gan")
+    res = gan.generate_with_info("someone will wavingly clapperize", num_samples=1, seed=0)
+    assert res.oov[0] == ["wavingly", "clapperize"]
+    assert res.actions.shape == (1, 32, 24) and np.all(np.isfinite(res.actions))
+
+
+@pytest.mark.parametrize("sentence, message", [
+    ("", "empty"), ("   \t ", "empty"), ("x" * 1001, "limit"), ("?!,. ...", "no usable word"),
+    ("a man\x00 waves", "control characters"), (" ".join(["wave"] * 41), "words"), (None, "string"),
+])
+def test_bad_sentences_raise_clear_errors(tiny_run, sentence, message):
+    from t2a_model import Text2Action
+
+    root, _, _ = tiny_run
+    gan = Text2Action.load(root / "models" / "t2a_gan")
+    with pytest.raises(ValueError, match=message):
+        gan.generate(sentence)
+
+
+def test_bad_num_samples_and_missing_model(tiny_run, tmp_path):
+    from t2a_model import Text2Action
+    from t2a_model.checkpoint import ModelFileError
+
+    root, _, _ = tiny_run
+    gan = Text2Action.load(root / "models" / "t2a_gan")
+    with pytest.raises(ValueError, match="num_samples"):
+        gan.generate("someone will clap", num_samples=0)
+    with pytest.raises(ModelFileError, match="does not exist"):
+        Text2Action.load(tmp_path / "nothing")
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "config.json").write_text((root / "models" / "t2a_gan" / "config.json").read_text())
+    (bad / "model.safetensors").write_bytes(b"garbage" * 10)
+    with pytest.raises(ModelFileError, match="safetensors"):
+        Text2Action.load(bad)
+
+
+def test_generate_cli(tiny_run, tmp_path):
+    root, _, _ = tiny_run
+    out = tmp_path / "poses.npy"
+    env = {**__import__("os").environ, "T2A_MODELS": str(root / "models")}
+    res = subprocess.run([sys.executable, "-m", "t2a_model.generate", "someone will dance", "--samples", "3",
+                          "--seed", "1", "--out", str(out)], capture_output=True, text=True, env=env)
+    assert res.returncode == 0, res.stderr
+    assert np.load(out).shape == (3, 32, 24)
+    res = subprocess.run([sys.executable, "-m", "t2a_model.generate", "   "], capture_output=True, text=True, env=env)
+    assert res.returncode == 2 and "empty" in res.stderr and "Traceback" not in res.stderr
