@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from .checkpoint import save_model_dir
-from .data import load_dataset
+from .data import DatasetError, load_dataset
 from .embedding import WordEmbedding, train_embedding
 from .model import (Autoencoder, Discriminator, Generator, T2AConfig, TextEncoder, autoencoder_loss,
                     discriminator_loss, generator_loss)
@@ -232,7 +232,11 @@ def main(argv=None) -> int:
     run = Path(args.run_dir)
     run.mkdir(parents=True, exist_ok=True)
 
-    ds = load_dataset(args.data, seed=args.split_seed)
+    try:
+        ds = load_dataset(args.data, seed=args.split_seed)
+    except DatasetError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     train_clips, val_clips = ds.split("train"), ds.split("val")
     if args.max_clips:
         train_clips = train_clips[:args.max_clips]

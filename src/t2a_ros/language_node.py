@@ -1,0 +1,145 @@
+"""t2a_language: the Text2Action GAN on every sentence published on /t2a/sentence.
+
+    python -m t2a_ros.language_node [--ros-args -p model:=gan -p seed:=-1 -p num_samples:=1]
+
+Subscribes ``/t2a/sentence`` (std_msgs/String); publishes the generated action on
+``/t2a/pose_sequence`` (std_msgs/Float32MultiArray, 32 x 24, 10 fps), the skeleton on
+``/t2a/skeleton`` (visualization_msgs/MarkerArray, animated at 10 fps, frame ``base``) and
+request states on ``/t2a/status``.
+
+Load: the subscription keeps only the latest sentences (depth 10) and the node keeps one
+pending sentence; a newer one replaces it (the older is reported "rejected: superseded"),
+so a flood never builds a backlog of robot motion: the newest sentence wins.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Duration
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import Point
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
+from std_msgs.msg import ColorRGBA, Float32MultiArray, String
+from visualization_msgs.msg import Marker, MarkerArray
+
+from t2a_model.pose import BONES, pose_to_joints
+from t2a_ros.convert import pose_sequence_to_msg
+from t2a_ros.run import spin_node
+from t2a_ros.status import StatusReporter
+
+SENTENCE_TOPIC = "/t2a/sentence"
+POSE_TOPIC = "/t2a/pose_sequence"
+SKELETON_TOPIC = "/t2a/skeleton"
+QUEUE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+FPS = 10.0
+SKELETON_SCALE = 0.3  #: metres per dataset unit for the RViz skeleton (bone 0.9 -> 0.27 m)
+SKELETON_OFFSET = (0.0, 1.2, 0.3)  #: where the skeleton stands beside Baxter, metres in ``base``
+
+
+def skeleton_markers(joints: np.ndarray, stamp, frame_id: str = "base", spacing: float = 1.0) -> MarkerArray:
+    """One LINE_LIST (bones) and one SPHERE_LIST (joints) marker per sample; joints (S, 8, 3)."""
+    arr = MarkerArray()
+    for s, j in enumerate(joints):
+        pts = [Point(x=float(p[0]) * SKELETON_SCALE + SKELETON_OFFSET[0],
+                     y=float(p[1]) * SKELETON_SCALE + SKELETON_OFFSET[1] + s * spacing,
+                     z=float(p[2]) * SKELETON_SCALE + SKELETON_OFFSET[2]) for p in j]
+        bones = Marker(type=Marker.LINE_LIST, action=Marker.ADD, ns="t2a_skeleton", id=2 * s)
+        bones.points = [pts[i] for a, b in BONES for i in (a, b)]
+        bones.scale.x = 0.02
+        joints_m = Marker(type=Marker.SPHERE_LIST, action=Marker.ADD, ns="t2a_skeleton", id=2 * s + 1)
+        joints_m.points = pts
+        joints_m.scale.x = joints_m.scale.y = joints_m.scale.z = 0.05
+        for m, color in ((bones, (0.2, 0.6, 1.0, 1.0)), (joints_m, (1.0, 0.5, 0.1, 1.0))):
+            m.header.frame_id = frame_id
+            m.header.stamp = stamp
+            m.pose.orientation.w = 1.0
+            m.color = ColorRGBA(r=color[0], g=color[1], b=color[2], a=color[3])
+            m.lifetime = Duration(sec=0)
+            arr.markers.append(m)
+    return arr
+
+
+class LanguageNode(Node):
+    def __init__(self):
+        super().__init__("t2a_language")
+        self.declare_parameter("model", "gan")  # 'gan', 'baseline' or a model folder
+        self.declare_parameter("seed", -1)  # -1: a fresh z every request
+        self.declare_parameter("num_samples", 1)  # sample 0 is executed; all are drawn on /t2a/skeleton
+        self.status = StatusReporter(self)
+        model = self.get_parameter("model").value
+        try:
+            from t2a_model import Text2Action
+            from t2a_model.checkpoint import ModelFileError
+
+            t0 = time.perf_counter()
+            self.model = Text2Action.load(model)
+            self.model.generate("a person waves qzx", 1, seed=0)  # warm-up, with an OOV word: imports gensim now
+        except (ModelFileError, ValueError, OSError, RuntimeError) as exc:
+            self.get_logger().fatal(f"cannot load the text-to-action model {model!r}: {exc}")
+            raise SystemExit(2)
+        self.get_logger().info(f"loaded {self.model.kind} model from {self.model.path} in {time.perf_counter() - t0:.1f} s")
+        self.pose_pub = self.create_publisher(Float32MultiArray, POSE_TOPIC, QUEUE)
+        self.skeleton_pub = self.create_publisher(MarkerArray, SKELETON_TOPIC, QUEUE)
+        self.create_subscription(String, SENTENCE_TOPIC, self.on_sentence, QUEUE)
+        self.pending: str | None = None
+        self.requests = 0
+        self.create_timer(0.005, self.process_pending)
+        self.animation: np.ndarray | None = None  # (T, S, 8, 3) joints being drawn
+        self.frame = 0
+        self.create_timer(1.0 / FPS, self.animate)
+
+    def on_sentence(self, msg: String) -> None:
+        text = msg.data
+        if self.pending is not None:
+            self.status.report("rejected", "superseded by a newer sentence before it was generated",
+                               sentence=self.pending, reason="superseded", level=DiagnosticStatus.WARN)
+        self.pending = text
+
+    def process_pending(self) -> None:
+        if self.pending is None:
+            return
+        sentence, self.pending = self.pending, None
+        self.requests += 1
+        seed = int(self.get_parameter("seed").value)
+        n = int(self.get_parameter("num_samples").value)
+        try:
+            if not 1 <= n <= 16:
+                raise ValueError(f"parameter num_samples must be 1 to 16, is {n}")
+            self.model.encode(sentence)  # validation only: names the problem before any work
+        except ValueError as exc:
+            self.status.report("rejected", f"sentence rejected: {exc}", sentence=sentence[:200], reason=str(exc))
+            return
+        self.status.report("accepted", "generating an action", sentence=sentence)
+        t0 = time.perf_counter()
+        res = self.model.generate_with_info(sentence, n, seed=None if seed < 0 else seed + self.requests)
+        ms = (time.perf_counter() - t0) * 1000
+        self.pose_pub.publish(pose_sequence_to_msg(res.actions[0]))
+        self.animation = pose_to_joints(res.actions).transpose(1, 0, 2, 3)
+        self.frame = 0
+        self.animate()
+        extra = {"oov": ",".join(res.oov[0]), "generation_ms": f"{ms:.1f}", "samples": n, "model": self.model.kind}
+        note = f" (words embedded from sub-words: {', '.join(res.oov[0])})" if res.oov[0] else ""
+        self.status.report("generated", f"generated {res.actions.shape[1]} frames in {ms:.1f} ms{note}",
+                           sentence=sentence, **extra)
+
+    def animate(self) -> None:
+        if self.animation is None:
+            return
+        i = min(self.frame, len(self.animation) - 1)
+        self.skeleton_pub.publish(skeleton_markers(self.animation[i], self.get_clock().now().to_msg()))
+        self.frame += 1
+        if self.frame >= len(self.animation):
+            self.animation = None  # hold the last frame in RViz; stop publishing
+
+
+def main(args=None) -> int:
+    return spin_node(LanguageNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
