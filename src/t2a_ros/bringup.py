@@ -1,0 +1,339 @@
+"""Bring-up: the suite's three nodes, each in its own process, with one command.
+
+    python -m t2a_ros.bringup [--gui] [--real-time | --no-real-time] [--domain-id N]
+                              [--open-discovery] [--model gan|baseline|FOLDER] [--seed N]
+
+Starts ``python -m t2a_ros.bridge_node``, ``python -m t2a_ros.retarget_node`` and
+``python -m t2a_ros.language_node`` as child processes. They are ordinary ROS 2 nodes that
+find each other through DDS discovery, so any of them could as well run on another
+machine; this launcher only starts and stops them (there is no ``launch``/``launch_ros``
+on PyPI).
+
+* Discovery is localhost-only by default (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``);
+  ``--open-discovery`` sets ``SUBNET`` so nodes and tools on other machines take part.
+  ``--domain-id`` sets ``ROS_DOMAIN_ID`` (else the inherited one, or 0).
+* Every line a node writes (stdout and stderr) is printed prefixed with its name,
+  ``[t2a_language] ...``; the launcher's own lines start with ``[bringup]``.
+* Ctrl-C or SIGTERM stops the suite: SIGINT to every node, SIGTERM to those still running
+  after ``--stop-timeout`` s, SIGKILL to their process groups after 3 s more; the launcher
+  waits for every child, so no process is left behind. Each child also gets SIGTERM from
+  the kernel if the launcher itself is killed (``PR_SET_PDEATHSIG``).
+* A node that exits on its own (a crash, a missing model) is reported with its exit code
+  and the last lines it wrote, the others are stopped and the launcher exits non-zero
+  (the node's exit code, or 1): a suite with a missing node would swallow sentences
+  silently. Exit code 0 means it was stopped by a signal and every node exited cleanly.
+
+:class:`Suite` is the reusable part (the demo and the latency benchmark start the suite
+with it); it imports nothing of ROS.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import ctypes
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+#: The order nodes start in (the robot first, so a joint state exists when the rest are up).
+NODES = ("baxter_bridge", "t2a_retarget", "t2a_language")
+MODULES = {
+    "baxter_bridge": "t2a_ros.bridge_node",
+    "t2a_retarget": "t2a_ros.retarget_node",
+    "t2a_language": "t2a_ros.language_node",
+}
+#: A line each node logs once it is up (used only to print "suite ready").
+READY_TEXT = {
+    "baxter_bridge": "simulating Baxter",
+    "t2a_retarget": "ready:",
+    "t2a_language": "loaded ",
+}
+PR_SET_PDEATHSIG = 1
+KILL_GRACE_S = 3.0
+
+
+@dataclass
+class NodeSpec:
+    name: str
+    module: str
+    args: list[str] = field(default_factory=list)  #: e.g. ["--ros-args", "-p", "gui:=true"]
+
+
+def suite_specs(*, gui: bool = False, real_time: bool = True, model: str | None = None,
+                seed: int | None = None) -> list[NodeSpec]:
+    """The three nodes with their parameters."""
+    params = {
+        "baxter_bridge": {"gui": "true" if gui else "false", "real_time": "true" if real_time else "false"},
+        "t2a_retarget": {},
+        "t2a_language": ({"model": model} if model else {}) | ({"seed": str(seed)} if seed is not None else {}),
+    }
+    specs = []
+    for name in NODES:
+        args = []
+        if params[name]:
+            args = ["--ros-args"] + [a for k, v in params[name].items() for a in ("-p", f"{k}:={v}")]
+        specs.append(NodeSpec(name, MODULES[name], args))
+    return specs
+
+
+def suite_env(*, domain_id: int | None = None, open_discovery: bool = False, base: dict | None = None) -> dict:
+    """The children's environment: discovery range, domain id, unbuffered Python output."""
+    env = dict(os.environ if base is None else base)
+    env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated in Jazzy; the range below replaces it
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET" if open_discovery else "LOCALHOST"
+    if domain_id is not None:
+        if not 0 <= int(domain_id) <= 232:
+            raise ValueError(f"ROS domain id must be 0 to 232, got {domain_id}")
+        env["ROS_DOMAIN_ID"] = str(int(domain_id))
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def _pdeathsig_preexec(parent_pid: int) -> Callable[[], None] | None:
+    """A preexec_fn that makes the kernel send SIGTERM to the child when the launcher dies."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+    def preexec():  # runs in the forked child before exec: keep it tiny
+        prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        if os.getppid() != parent_pid:  # the launcher died before prctl took effect
+            os._exit(1)
+
+    return preexec
+
+
+def print_sink(stream=None) -> Callable[[str, str], None]:
+    """A line sink that prints ``[name] line`` to ``stream`` (default stdout), thread-safe."""
+    lock = threading.Lock()
+
+    def sink(name: str, line: str) -> None:
+        with lock:
+            out = stream or sys.stdout
+            out.write(f"[{name}] {line}\n")
+            out.flush()
+
+    return sink
+
+
+class Child:
+    """One node process and the thread that forwards its output."""
+
+    def __init__(self, spec: NodeSpec, proc: subprocess.Popen):
+        self.spec = spec
+        self.proc = proc
+        self.tail: collections.deque[str] = collections.deque(maxlen=20)
+        self.ready = threading.Event()
+        self.expected_exit = False
+        self.thread: threading.Thread | None = None
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+
+class Suite:
+    """Starts node processes, forwards their output, and stops all of them.
+
+    ``with Suite(suite_specs(), suite_env()) as s: ...`` -- on leaving the block every
+    child is stopped (SIGINT, then SIGTERM, then SIGKILL) and reaped.
+    """
+
+    def __init__(self, specs: Sequence[NodeSpec], env: dict | None = None,
+                 sink: Callable[[str, str], None] | None = None, stop_timeout: float = 10.0):
+        self.specs = list(specs)
+        self.env = dict(os.environ if env is None else env)
+        self.sink = sink or print_sink()
+        self.stop_timeout = stop_timeout
+        self.children: list[Child] = []
+        self._lock = threading.Lock()
+
+    # -- start
+    def start(self) -> "Suite":
+        preexec = _pdeathsig_preexec(os.getpid())
+        try:
+            for spec in self.specs:
+                proc = subprocess.Popen(
+                    [sys.executable, "-m", spec.module, *spec.args], stdin=subprocess.DEVNULL,
+                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=self.env,
+                    start_new_session=True, preexec_fn=preexec,
+                )
+                self.children.append(Child(spec, proc))
+        except BaseException:
+            self.stop()
+            raise
+        # output threads only after every fork: preexec_fn and threads do not mix well
+        for child in self.children:
+            child.thread = threading.Thread(target=self._pump, args=(child,), name=f"out-{child.name}", daemon=True)
+            child.thread.start()
+        return self
+
+    def _pump(self, child: Child) -> None:
+        ready_text = READY_TEXT.get(child.name)
+        for raw in iter(child.proc.stdout.readline, b""):
+            line = raw.decode("utf-8", errors="replace").rstrip("\r\n")
+            child.tail.append(line)
+            if ready_text and ready_text in line:
+                child.ready.set()
+            try:
+                self.sink(child.name, line)
+            except Exception:  # a broken sink must not block the child's pipe
+                pass
+        child.proc.stdout.close()
+
+    def pids(self) -> dict[str, int]:
+        return {c.name: c.pid for c in self.children}
+
+    def child(self, name: str) -> Child:
+        return next(c for c in self.children if c.name == name)
+
+    def wait_ready(self, timeout: float) -> bool:
+        """True once every node has logged its ready line (False on timeout or a dead node)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if all(c.ready.is_set() for c in self.children):
+                return True
+            if self.exited():
+                return False
+            time.sleep(0.05)
+        return all(c.ready.is_set() for c in self.children)
+
+    def exited(self) -> list[Child]:
+        """Children that have exited without being asked to."""
+        return [c for c in self.children if not c.alive() and not c.expected_exit]
+
+    # -- stop
+    def stop(self, timeout: float | None = None) -> dict[str, int]:
+        """Stop every child (SIGINT, SIGTERM after ``timeout``, SIGKILL 3 s later); exit codes by name."""
+        timeout = self.stop_timeout if timeout is None else timeout
+        with self._lock:
+            for c in self.children:
+                c.expected_exit = True
+            self._signal_all(signal.SIGINT)
+            if not self._wait_all(timeout):
+                self._say("some nodes ignored SIGINT for %.0f s: SIGTERM" % timeout)
+                self._signal_all(signal.SIGTERM)
+                if not self._wait_all(KILL_GRACE_S):
+                    self._say("SIGKILL to " + ", ".join(c.name for c in self.children if c.alive()))
+                    for c in self.children:
+                        if c.alive():
+                            self._killpg(c, signal.SIGKILL)
+                    self._wait_all(KILL_GRACE_S)
+            for c in self.children:
+                if c.thread is not None:
+                    c.thread.join(2.0)
+            return {c.name: c.proc.returncode for c in self.children}
+
+    def _signal_all(self, sig) -> None:
+        for c in self.children:
+            if c.alive():
+                try:
+                    c.proc.send_signal(sig)
+                except ProcessLookupError:
+                    pass
+
+    @staticmethod
+    def _killpg(c: Child, sig) -> None:
+        try:
+            os.killpg(c.pid, sig)  # the child leads its own process group
+        except (ProcessLookupError, PermissionError):
+            pass
+
+    def _wait_all(self, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        for c in self.children:
+            try:
+                c.proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                return False
+        return True
+
+    def _say(self, text: str) -> None:
+        self.sink("bringup", text)
+
+    def __enter__(self) -> "Suite":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="python -m t2a_ros.bringup", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--gui", action="store_true", help="open pybullet's window (needs a display)")
+    ap.add_argument("--real-time", dest="real_time", action=argparse.BooleanOptionalAction, default=True,
+                    help="pace the simulation to the wall clock (default); --no-real-time: as fast as it goes")
+    ap.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for the nodes (default: inherited)")
+    ap.add_argument("--open-discovery", action="store_true",
+                    help="discover peers on the subnet (default: this machine only)")
+    ap.add_argument("--model", default=None, help="language model: gan (default), baseline or a model folder")
+    ap.add_argument("--seed", type=int, default=None, help="language node seed (default -1: fresh noise)")
+    ap.add_argument("--stop-timeout", type=float, default=10.0,
+                    help="seconds a node gets to exit on SIGINT before SIGTERM/SIGKILL (default 10)")
+    return ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        env = suite_env(domain_id=args.domain_id, open_discovery=args.open_discovery)
+    except ValueError as exc:
+        print(f"[bringup] {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    received: list[int] = []
+
+    def on_signal(signum, frame):
+        received.append(signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    suite = Suite(suite_specs(gui=args.gui, real_time=args.real_time, model=args.model, seed=args.seed),
+                  env, stop_timeout=args.stop_timeout)
+    say = suite._say
+    say(f"ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0 (default)')}, discovery "
+        f"{env['ROS_AUTOMATIC_DISCOVERY_RANGE']}, simulation {'real time' if args.real_time else 'unpaced'}"
+        f"{', GUI' if args.gui else ''}")
+    suite.start()
+    say("started " + ", ".join(f"{c.name} (pid {c.pid})" for c in suite.children))
+    announced = False
+    failed: list[Child] = []
+    while not stop.is_set():
+        failed = suite.exited()
+        if failed:
+            break
+        if not announced and all(c.ready.is_set() for c in suite.children):
+            announced = True
+            say('suite ready: python -m t2a_ros.say "a man is waving his hand"')
+        stop.wait(0.1)
+    if failed:
+        for c in failed:
+            say(f"{c.name} exited unexpectedly with code {c.proc.returncode}; stopping the suite")
+    else:
+        say(f"{signal.Signals(received[0]).name if received else 'stop'}: stopping the suite")
+    codes = suite.stop()
+    say("stopped: " + ", ".join(f"{n} exit {code}" for n, code in codes.items()))
+    if failed:
+        return next((c.proc.returncode for c in failed if c.proc.returncode and c.proc.returncode > 0), 1)
+    return 0 if all(code == 0 for code in codes.values()) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
