@@ -524,7 +524,13 @@ class BaxterSim:
         return pairs
 
     def self_contacts(self, margin: float = 0.0) -> list[SelfContact]:
-        """Pairs of non-adjacent robot links in contact (closer than ``margin`` m) now."""
+        """Pairs of non-adjacent robot links in contact (closer than ``margin`` m) now.
+
+        pybullet collides the convex hull of each link's mesh, so this over-reports: the
+        pedestal's hull (its feet span 0.84 m) reaches up to the hands when the arms hang
+        down, and the torso's hull meets the upper elbows. Physics ignores self-contacts
+        (as a real Baxter's controller would not stop); this is a report only.
+        """
         out = []
         with self.lock:
             c = self._client
