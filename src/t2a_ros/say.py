@@ -1,0 +1,396 @@
+"""Publish one sentence and follow it through the suite until Baxter has acted it out.
+
+    python -m t2a_ros.say "a man is waving his hand" [--timeout S] [--wait S]
+
+Waits (``--wait`` s) for the language node to subscribe to ``/t2a/sentence`` and for a
+joint state on ``/baxter/joint_states``, publishes the sentence once, then follows
+``/t2a/status`` (accepted -> generated -> retargeted -> executing -> done) and the joint
+states, printing each step and a summary: time to the first motion, the trajectory's
+duration and slow-down factor (from the retarget node's status), the tracking error (from
+the bridge's) and every joint that moved, by how much.
+
+Statuses are matched to the sentence by order of events: the language node's carry the
+sentence; the retarget node's (no sentence) count from our ``generated`` on, and the
+bridge's by the trajectory id of the ``executing`` status that follows.
+
+Exit codes: 0 done and the robot moved; 1 rejected (by any node) or its trajectory was
+replaced by a newer one; 2 nothing moved within ``--timeout``; 3 still moving at the
+timeout; 4 the suite is not running (no subscriber or no joint state within ``--wait``).
+
+The same thing with a ROS 2 install: ``ros2 topic pub --once /t2a/sentence
+std_msgs/msg/String "{data: 'a man is waving his hand'}"`` and ``ros2 topic echo
+/baxter/joint_states``. Like the bring-up, discovery is localhost-only unless
+``--open-discovery`` is given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+LANGUAGE, RETARGET, BRIDGE = "t2a_language", "t2a_retarget", "baxter_bridge"
+SENTENCE_TOPIC = "/t2a/sentence"
+JOINT_STATES_TOPIC = "/baxter/joint_states"
+POSE_TOPIC = "/t2a/pose_sequence"
+#: a joint state "shows motion" when a joint is this far from where it was at publishing, rad
+#: (at rest the simulated joints stay put to 1e-20 rad)
+MOTION_EPS = 1e-4
+#: joints whose range of motion is below this are not listed as moved, rad
+MOVED_EPS = 0.01
+#: the robot is at rest when no joint is faster than this, rad/s
+REST_VELOCITY = 0.01
+EXIT_DONE, EXIT_REJECTED, EXIT_NO_MOTION, EXIT_UNFINISHED, EXIT_NO_SUITE = 0, 1, 2, 3, 4
+
+
+@dataclass
+class Event:
+    t: float  #: time.monotonic() on arrival
+    node: str
+    stage: str
+    message: str
+    values: dict
+
+
+@dataclass
+class Outcome:
+    """What happened to one sentence."""
+
+    sentence: str
+    code: int = EXIT_NO_MOTION
+    reason: str = ""
+    t_sent: float = 0.0  #: time.monotonic() at publishing; the other times are relative to it, s
+    stages: dict[str, float] = field(default_factory=dict)  #: stage -> s after publishing
+    first_motion: float | None = None  #: s after publishing
+    retarget: dict = field(default_factory=dict)  #: the retarget node's status values
+    done: dict = field(default_factory=dict)  #: the bridge's done status values
+    trajectory_id: str = ""
+    joint_names: tuple[str, ...] = ()
+    start: np.ndarray | None = None  #: positions at publishing
+    lo: np.ndarray | None = None  #: min / max position of each joint since publishing
+    hi: np.ndarray | None = None
+    events: list[Event] = field(default_factory=list)
+    #: the robot was moving at publishing: motion is counted from our 'executing' status on
+    track_from_executing: bool = False
+
+    @property
+    def ok(self) -> bool:
+        return self.code == EXIT_DONE
+
+    def moved(self, eps: float = MOVED_EPS) -> list[tuple[str, float]]:
+        """(joint, range of motion in rad) for every joint that moved, largest first."""
+        if self.lo is None:
+            return []
+        rng = self.hi - self.lo
+        return sorted(((n, float(r)) for n, r in zip(self.joint_names, rng) if r > eps), key=lambda x: -x[1])
+
+    def summary(self) -> str:
+        lines = []
+        if self.ok:
+            lines.append(f"done {self.stages.get('done', 0.0):.2f} s after publishing"
+                         + (f", first motion after {self.first_motion * 1e3:.0f} ms" if self.first_motion is not None else ""))
+        else:
+            lines.append(f"failed (exit {self.code}): {self.reason}")
+        r = self.retarget
+        if r:
+            lines.append(f"trajectory: {float(r.get('duration_s', 'nan')):.2f} s planned for "
+                         f"{r.get('frames', '?')} frames, slow-down x{float(r.get('slowdown', 'nan')):.2f}"
+                         + (f", {r['unrepaired_frames']} frames with unrepaired self-collision"
+                            if r.get("unrepaired_frames", "0") not in ("0", "") else ""))
+        if "executing" in self.stages and "done" in self.stages:
+            lines.append(f"executed in {self.stages['done'] - self.stages['executing']:.2f} s"
+                         + (f", tracking error rms {float(self.done['rms_error']):.4f} rad, max "
+                            f"{float(self.done['max_error']):.4f} rad" if "rms_error" in self.done else ""))
+        moved = self.moved() if "executing" in self.stages else []
+        if moved:
+            lines.append(f"joints moved ({len(moved)}; range of motion):")
+            lines += [f"  {n:<10} {r:6.3f} rad ({np.degrees(r):5.1f} deg)" for n, r in moved]
+        elif "executing" in self.stages:
+            lines.append("no joint moved")
+        return "\n".join(lines)
+
+
+def _sentence_matches(value: str, sentence: str) -> bool:
+    # the language node reports rejected sentences cut to 200 characters
+    return value == sentence or (len(value) == 200 and sentence.startswith(value))
+
+
+class SentenceFollower:
+    """An rclpy node that publishes sentences and follows them (used by say, the demo and the benchmark).
+
+    ``rclpy.init()`` must have been called. ``record=True`` keeps every joint state
+    ``(monotonic time, positions)`` in :attr:`states` and every pose sequence in :attr:`poses`.
+    """
+
+    def __init__(self, name: str | None = None, record: bool = False):
+        from diagnostic_msgs.msg import DiagnosticStatus
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float32MultiArray, String
+
+        from t2a_ros.status import STATUS_QOS, status_values
+
+        self._String = String
+        self._status_values = status_values
+        self.node = Node(name or f"t2a_say_{os.getpid()}")
+        reliable = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.pub = self.node.create_publisher(String, SENTENCE_TOPIC, reliable)
+        self.node.create_subscription(DiagnosticStatus, "/t2a/status", self._on_status, STATUS_QOS)
+        self.node.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_state,
+                                      QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                                                 reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.record = record
+        self.states: list[tuple[float, np.ndarray]] = []
+        self.poses: list[tuple[float, np.ndarray]] = []
+        if record:
+            from t2a_ros.convert import msg_to_pose_sequence
+
+            self._to_poses = msg_to_pose_sequence
+            self.node.create_subscription(Float32MultiArray, POSE_TOPIC, self._on_poses, reliable)
+        self.events: list[Event] = []
+        self.joint_names: tuple[str, ...] = ()
+        self.last: np.ndarray | None = None
+        self.last_v: np.ndarray | None = None
+        self.last_t = 0.0
+        self._watch: Outcome | None = None
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+
+    # -- callbacks
+    def _on_status(self, msg) -> None:
+        v = self._status_values(msg)
+        self.events.append(Event(time.monotonic(), msg.name, v.get("stage", ""), msg.message, v))
+
+    def _on_state(self, msg) -> None:
+        if len(msg.position) != len(msg.name):
+            return
+        t = time.monotonic()
+        q = np.asarray(msg.position, float)
+        if tuple(msg.name) != self.joint_names:
+            self.joint_names = tuple(msg.name)
+        self.last, self.last_t = q, t
+        self.last_v = np.asarray(msg.velocity, float) if len(msg.velocity) == len(msg.name) else None
+        if self.record:
+            self.states.append((t, q))
+        o = self._watch
+        if o is not None and o.start is None and o.track_from_executing and "executing" in o.stages:
+            o.start, o.lo, o.hi = q.copy(), q.copy(), q.copy()  # the robot was moving: count from here
+        if o is not None and o.start is not None and len(q) == len(o.start):
+            np.minimum(o.lo, q, out=o.lo)
+            np.maximum(o.hi, q, out=o.hi)
+            if o.first_motion is None and np.max(np.abs(q - o.start)) > MOTION_EPS:
+                o.first_motion = t - o.t_sent
+
+    def _on_poses(self, msg) -> None:
+        try:
+            self.poses.append((time.monotonic(), self._to_poses(msg)))
+        except ValueError:
+            pass
+
+    # -- spinning
+    def spin_until(self, predicate: Callable[[], bool], timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=min(0.01, max(0.0, deadline - time.monotonic())))
+        return bool(predicate())
+
+    def wait_ready(self, timeout: float) -> str | None:
+        """None once the language node listens and joint states arrive; else what is missing."""
+        def ready():
+            return (self.pub.get_subscription_count() > 0 and self.last is not None
+                    and self.node.count_publishers("/t2a/status") >= 3)
+
+        self.spin_until(ready, timeout)
+        missing = []
+        if self.pub.get_subscription_count() == 0:
+            missing.append(f"nothing subscribes to {SENTENCE_TOPIC} (is t2a_language running?)")
+        if self.last is None:
+            missing.append(f"no message on {JOINT_STATES_TOPIC} (is baxter_bridge running?)")
+        if not missing and self.node.count_publishers("/t2a/status") < 3:
+            missing.append("fewer than three nodes publish /t2a/status (is t2a_retarget running?)")
+        if missing:
+            return "; ".join(missing) + f" after {timeout:g} s, ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}"
+        return None
+
+    def wait_still(self, timeout: float = 5.0, window: float = 0.2, eps: float = 1e-4) -> bool:
+        """Wait until no joint moved more than ``eps`` rad over ``window`` s (the robot at rest)."""
+        hist: list[tuple[float, np.ndarray]] = []
+
+        def still():
+            if self.last is None:
+                return False
+            if not hist or hist[-1][0] != self.last_t:
+                hist.append((self.last_t, self.last))
+            while hist and hist[0][0] < self.last_t - window:
+                hist.pop(0)
+            if len(hist) < 5 or hist[-1][0] - hist[0][0] < window * 0.8:
+                return False
+            arr = np.array([q for _, q in hist])
+            return float(np.max(arr.max(0) - arr.min(0))) < eps
+
+        return self.spin_until(still, timeout)
+
+    # -- one sentence
+    def send(self, sentence: str) -> Outcome:
+        """Publish ``sentence`` and start watching the joint states; follow it with :meth:`follow`."""
+        o = Outcome(sentence=sentence, joint_names=self.joint_names)
+        moving = self.last_v is not None and float(np.max(np.abs(self.last_v))) > REST_VELOCITY
+        if moving:  # an earlier trajectory is still running: its motion is not ours
+            o.track_from_executing = True
+        elif self.last is not None:
+            o.start = self.last.copy()
+            o.lo, o.hi = o.start.copy(), o.start.copy()
+        self.events.clear()
+        o.t_sent = time.monotonic()
+        self._watch = o
+        self.pub.publish(self._String(data=sentence))
+        return o
+
+    def follow(self, o: Outcome, timeout: float, progress: Callable[[str], None] | None = None,
+               until: str = "done") -> Outcome:
+        """Follow ``o`` until done, rejected or ``timeout`` s after publishing.
+
+        ``until="motion"`` stops at the first joint state that shows motion.
+        """
+        say = progress or (lambda text: None)
+        deadline = o.t_sent + timeout
+        seen = 0
+        phase = "sent"  # sent -> accepted -> generated (-> retargeted) -> executing -> done
+        announced_motion = False
+        finished = False
+        finish_grace: float | None = None  # wait a moment for a late 'retargeted' after 'done'
+
+        def at(t):
+            return t - o.t_sent
+
+        while not finished:
+            now = time.monotonic()
+            if finish_grace is not None and (now > finish_grace or o.retarget):
+                break
+            if now > deadline:
+                if o.first_motion is None:
+                    o.code, o.reason = EXIT_NO_MOTION, f"nothing moved within {timeout:g} s (last stage: {phase})"
+                elif until == "motion":
+                    o.code = EXIT_DONE
+                else:
+                    o.code, o.reason = EXIT_UNFINISHED, f"still moving after {timeout:g} s (last stage: {phase})"
+                break
+            self.executor.spin_once(timeout_sec=0.005)
+            if o.first_motion is not None and not announced_motion:
+                announced_motion = True
+                say(f"[{o.first_motion:6.3f} s] moving: the first joint state off the start pose")
+                if until == "motion":
+                    o.code = EXIT_DONE
+                    break
+            while seen < len(self.events):
+                ev = self.events[seen]
+                seen += 1
+                o.events.append(ev)
+                line = f"[{at(ev.t):6.3f} s] {ev.stage} ({ev.node}): {ev.message}"
+                if ev.node == LANGUAGE and _sentence_matches(ev.values.get("sentence", ""), o.sentence):
+                    if ev.stage in ("accepted", "generated") and phase in ("sent", "accepted"):
+                        o.stages[ev.stage] = at(ev.t)
+                        phase = ev.stage
+                        say(line)
+                    elif ev.stage == "rejected" and phase in ("sent", "accepted"):
+                        o.stages["rejected"] = at(ev.t)
+                        o.code, o.reason = EXIT_REJECTED, f"rejected by {ev.node}: {ev.values.get('reason', ev.message)}"
+                        say(line)
+                        finished = True
+                elif ev.node == RETARGET and phase in ("generated", "executing") and not o.retarget:
+                    if ev.stage == "retargeted":
+                        o.stages["retargeted"] = at(ev.t)
+                        o.retarget = dict(ev.values)
+                        say(line)
+                    elif ev.stage == "rejected":
+                        o.code, o.reason = EXIT_REJECTED, f"rejected by {ev.node}: {ev.values.get('reason', ev.message)}"
+                        say(line)
+                        finished = True
+                elif ev.node == BRIDGE and phase in ("generated", "executing"):
+                    if ev.stage == "executing" and phase == "generated":
+                        o.stages["executing"] = at(ev.t)
+                        o.trajectory_id = ev.values.get("trajectory", "")
+                        phase = "executing"
+                        say(line)
+                    elif ev.stage == "rejected" and phase == "generated":
+                        o.code, o.reason = EXIT_REJECTED, f"rejected by {ev.node}: {ev.values.get('reason', ev.message)}"
+                        say(line)
+                        finished = True
+                    elif ev.stage == "done" and phase == "executing" and ev.values.get("trajectory") == o.trajectory_id:
+                        o.stages["done"] = at(ev.t)
+                        o.done = dict(ev.values)
+                        phase = "done"
+                        say(line)
+                        if ev.values.get("outcome") == "preempted":
+                            o.code, o.reason = EXIT_REJECTED, "its trajectory was replaced by a newer one"
+                        elif o.first_motion is None or not o.moved():
+                            o.code, o.reason = EXIT_NO_MOTION, "the trajectory ended but no joint moved"
+                        else:
+                            o.code, o.reason = EXIT_DONE, ""
+                        finish_grace = time.monotonic() + 0.3
+                if finished:
+                    break
+        self._watch = None
+        return o
+
+    def close(self) -> None:
+        self.executor.remove_node(self.node)
+        self.node.destroy_node()
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="python -m t2a_ros.say", description=__doc__.split("\n\n")[0])
+    ap.add_argument("sentence", help="an English sentence describing an action")
+    ap.add_argument("--timeout", type=float, default=30.0,
+                    help="seconds from publishing until the robot must have finished (default 30)")
+    ap.add_argument("--wait", type=float, default=20.0, help="seconds to wait for the suite to be up (default 20)")
+    ap.add_argument("--open-discovery", action="store_true",
+                    help="discover peers on the subnet (default: this machine only, as the bring-up)")
+    ap.add_argument("-q", "--quiet", action="store_true", help="print only the summary")
+    return ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    if args.open_discovery:
+        os.environ.pop("ROS_LOCALHOST_ONLY", None)
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
+    else:
+        os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    import rclpy
+
+    rclpy.init()
+    follower = None
+    try:
+        follower = SentenceFollower()
+        problem = follower.wait_ready(args.wait)
+        if problem:
+            print(f"say: {problem}", file=sys.stderr)
+            return EXIT_NO_SUITE
+        progress = None if args.quiet else (lambda text: print(text, flush=True))
+        o = follower.send(args.sentence)
+        if progress:
+            shown = args.sentence if len(args.sentence) <= 80 else args.sentence[:77] + "..."
+            progress(f"[ 0.000 s] sent on {SENTENCE_TOPIC}: {shown!r}")
+        follower.follow(o, args.timeout, progress)
+        print(o.summary(), flush=True)
+        return o.code
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        if follower is not None:
+            follower.close()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
