@@ -1,0 +1,363 @@
+"""The GAN against the likelihood baseline on held-out caption groups (Guo et al. 2022 metrics).
+
+    python -m t2a_model.evaluate --data DIR --out OUT [--split test|val|both] [--samples 10]
+
+Motion and text features come from the contrastive matcher of :mod:`t2a_model.matching`
+(``models/t2a_matcher``, trained on the training split only). For each split, rows:
+
+* ``gan``, ``baseline``: ``--samples`` samples (different z) of every distinct caption of the split;
+* ``real``: the split's real clips (the ceiling);
+* ``random``: for every caption, clips drawn at random from the **training** split (other
+  caption groups, so unrelated to the caption) -- the floor.
+
+Metrics (Guo et al. 2022, adapted to this dataset's caption groups):
+
+* ``fid``: Frechet distance between motion features of a candidate set and real clips.
+  To give every row the same sample size and caption mix, the real clips are halved (by clip,
+  inside each caption group); the reference is half B, the candidates stand in for half A:
+  A itself (real), one sample of a caption of each A clip (models), a random training clip
+  (random). Mean (and ``fid_std``) over ``--fid-repeats`` random halvings. With few clips in a
+  128-dim space FID is biased upward for every row alike; compare rows, not papers.
+* ``r_precision_top1/2/3``: each motion ranked by feature distance against its caption and 31
+  captions of the same split drawn from caption groups the caption does not occur in
+  (chance: 1/32, 2/32, 3/32); real: every (clip, caption line) pair.
+* ``matching_distance``: mean feature distance between a motion and its caption.
+* ``diversity``: mean feature distance of 300 random pairs of the row's motions.
+* ``multimodality``: mean pairwise feature distance among the samples of one caption
+  (real: among the clips of one caption group), averaged over captions.
+* ``motion_energy``, ``asymmetry`` (see :func:`asymmetry`), and their ratios to the real clips'.
+
+Writes ``OUT/metrics.json`` (top-level rows: the first split evaluated, test by default;
+all splits under ``splits``), ``OUT/metrics.md``, ``OUT/metrics_<split>.png`` and, as before,
+``OUT/quality.json`` (raw-action sample diversity, motion energy, asymmetry).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from . import metrics
+from .data import DatasetError, load_dataset
+from .pose import bone_vectors
+
+log = logging.getLogger("t2a_model.evaluate")
+
+TARGET_DIVERSITY_FRACTION = 0.30
+REAL_GROUP_DISTANCE = 9.72  #: within-group distance over all 2,337 real clips (README of the data)
+ROWS = ("real", "gan", "baseline", "random")
+METRICS = ("fid", "r_precision_top1", "r_precision_top2", "r_precision_top3", "matching_distance",
+           "diversity", "multimodality", "motion_energy", "asymmetry")
+
+
+# -- the paper's own claims --------------------------------------------------------------
+def asymmetry(actions: np.ndarray) -> float:
+    """Mean over frames of || right-arm bones - mirrored left-arm bones || (v2..v4 vs v5..v7)."""
+    v = bone_vectors(np.asarray(actions, np.float64))
+    right, left = v[..., 1:4, :], v[..., 4:7, :] * np.array([1.0, -1.0, 1.0])
+    return float(np.linalg.norm(right - left, axis=-1).mean())
+
+
+# -- Guo et al. 2022 metrics on feature vectors -----------------------------------------------
+def _features(x, name: str, min_rows: int = 1) -> np.ndarray:
+    x = np.asarray(x, np.float64)
+    if x.ndim != 2 or len(x) < min_rows:
+        raise ValueError(f"{name} must be (N >= {min_rows}, D) features, got shape {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"{name} contains NaN or inf")
+    return x
+
+
+def frechet_distance(a: np.ndarray, b: np.ndarray, eps: float = 1e-6) -> float:
+    """||mu_a - mu_b||^2 + tr(S_a + S_b - 2 (S_a S_b)^(1/2)) of two (N, D) feature sets.
+
+    The matrix square root is scipy.linalg.sqrtm; if it is not finite (singular product) it is
+    retaken with eps added to both diagonals, and a negligible imaginary part is dropped.
+    """
+    import scipy.linalg
+
+    a, b = _features(a, "a", 2), _features(b, "b", 2)
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"feature sizes differ: {a.shape[1]} and {b.shape[1]}")
+    mu1, mu2 = a.mean(0), b.mean(0)
+    s1, s2 = np.atleast_2d(np.cov(a, rowvar=False)), np.atleast_2d(np.cov(b, rowvar=False))
+    covmean = scipy.linalg.sqrtm(s1 @ s2)
+    if not np.all(np.isfinite(covmean)):
+        off = np.eye(len(s1)) * eps
+        covmean = scipy.linalg.sqrtm((s1 + off) @ (s2 + off))
+    if np.iscomplexobj(covmean):
+        imag = np.abs(np.diagonal(covmean).imag).max()
+        if imag > 1e-3 * max(1.0, np.abs(np.trace(covmean))):
+            raise ValueError(f"sqrtm of the covariance product has a large imaginary part ({imag:.3g})")
+        covmean = covmean.real
+    d = mu1 - mu2
+    return float(max(d @ d + np.trace(s1) + np.trace(s2) - 2.0 * np.trace(covmean), 0.0))
+
+
+def r_precision(motion: np.ndarray, texts: np.ndarray, true_index: np.ndarray, distractors: np.ndarray,
+                top_k: int = 3) -> dict:
+    """R-precision top-1..top_k and matching distance.
+
+    ``motion`` (N, D): one feature per motion; ``texts`` (S, D): caption features;
+    ``true_index`` (N,): each motion's caption; ``distractors`` (N, C-1): the other candidate
+    captions. A motion scores at rank r when r candidates are strictly closer than its caption.
+    """
+    motion, texts = _features(motion, "motion"), _features(texts, "texts")
+    true_index, distractors = np.asarray(true_index, np.int64), np.asarray(distractors, np.int64)
+    if true_index.shape != (len(motion),) or distractors.ndim != 2 or len(distractors) != len(motion):
+        raise ValueError(f"true_index {true_index.shape} and distractors {distractors.shape} must have "
+                         f"one row per motion ({len(motion)})")
+    if np.any(distractors == true_index[:, None]):
+        raise ValueError("a motion's own caption is among its distractors")
+    d_true = np.linalg.norm(motion - texts[true_index], axis=1)
+    d_other = np.linalg.norm(motion[:, None, :] - texts[distractors], axis=2)
+    rank = (d_other < d_true[:, None]).sum(1)
+    out = {f"r_precision_top{k}": float((rank < k).mean()) for k in range(1, top_k + 1)}
+    out["matching_distance"] = float(d_true.mean())
+    return out
+
+
+def diversity(features: np.ndarray, pairs: int = 300, seed: int = 0) -> float:
+    """Mean distance between ``pairs`` random pairs of distinct rows (Guo et al.'s S_d = 300)."""
+    f = _features(features, "features", 2)
+    rng = np.random.default_rng(seed)
+    i = rng.integers(len(f), size=pairs)
+    j = (i + rng.integers(1, len(f), size=pairs)) % len(f)  # j != i
+    return float(np.linalg.norm(f[i] - f[j], axis=1).mean())
+
+
+def multimodality(groups: Sequence[np.ndarray]) -> float:
+    """Mean pairwise distance among the features of one caption, averaged over captions with >= 2."""
+    means = []
+    for g in groups:
+        g = _features(g, "group")
+        s, n = metrics._mean_pairwise(g)
+        if n:
+            means.append(s / n)
+    if not means:
+        raise ValueError("multimodality needs at least one caption with two or more motions")
+    return float(np.mean(means))
+
+
+# -- the evaluation of one split ------------------------------------------------------------
+def generate_all(model, sentences: Sequence[str], samples: int, seed: int) -> np.ndarray:
+    """(S, samples, 32, 24) actions; sentences in chunks of 32, chunk i with seed + i."""
+    return np.concatenate([model.generate(list(sentences[i:i + 32]), samples, seed=seed + i)
+                           for i in range(0, len(sentences), 32)])
+
+
+def _halvings(clips, repeats: int, rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Random halvings of clip indices, alternating inside each caption group."""
+    by_group: dict[int, list[int]] = {}
+    for i, c in enumerate(clips):
+        by_group.setdefault(c.group, []).append(i)
+    out = []
+    for _ in range(repeats):
+        a, b = [], []
+        for g in sorted(by_group):
+            idx = rng.permutation(by_group[g])
+            first, second = (a, b) if rng.random() < 0.5 else (b, a)  # odd groups: the extra clip goes either way
+            first.extend(idx[0::2])
+            second.extend(idx[1::2])
+        out.append((np.array(a), np.array(b)))
+    return out
+
+
+def evaluate_split(ds, split: str, matcher, models: dict, samples: int = 10, seed: int = 0,
+                   fid_repeats: int = 10, diversity_pairs: int = 300) -> dict:
+    """All metrics of all rows on one split; ``models`` maps row name -> Text2Action."""
+    from .matching import draw_distractors, real_pairs, sentence_groups
+
+    if samples < 2:
+        raise ValueError("samples must be at least 2 (multimodality needs two samples of a caption)")
+    clips, pool = ds.split(split), ds.split("train")
+    if len(clips) < 4:
+        raise ValueError(f"the {split} split has {len(clips)} clips; the evaluation needs at least 4")
+    sentences, groups_of = sentence_groups(clips)
+    S, K = len(sentences), samples
+    sindex = {s: i for i, s in enumerate(sentences)}
+    rng = np.random.default_rng(seed)
+    tf = matcher.text_features(sentences)
+    real = np.stack([c.action for c in clips])
+    mf = matcher.motion_features(real)
+
+    # shared draws: every row sees the same distractors, halvings and caption choices
+    gen_true = np.repeat(np.arange(S), K)
+    gen_distr = draw_distractors(gen_true, groups_of, rng)
+    pair_clip, pair_sent = real_pairs(clips, sentences)
+    pair_distr = draw_distractors(pair_sent, groups_of, rng)
+    halves = _halvings(clips, fid_repeats, rng)
+    caption_of = [np.array([sindex[clips[c].captions[rng.integers(len(clips[c].captions))]] for c in a])
+                  for a, _ in halves]
+    random_clip = rng.integers(len(pool), size=(S, K))
+    e_real, a_real = metrics.motion_energy(real), asymmetry(real)
+
+    def claims(actions: np.ndarray) -> dict:
+        e, a = metrics.motion_energy(actions), asymmetry(actions)
+        return {"motion_energy": e, "asymmetry": a, "motion_energy_ratio": e / e_real, "asymmetry_ratio": a / a_real}
+
+    out = {"split": split, "clips": len(clips), "captions": S, "caption_groups": len({c.group for c in clips}),
+           "samples_per_caption": K, "fid_half_size": [int(len(a)) for a, _ in halves[:1]][0]}
+    fids = [frechet_distance(mf[a], mf[b]) for a, b in halves]
+    groups = {}
+    for i, c in enumerate(clips):
+        groups.setdefault(c.group, []).append(i)
+    out["real"] = {"fid": float(np.mean(fids)), "fid_std": float(np.std(fids)),
+                   **r_precision(mf[pair_clip], tf, pair_sent, pair_distr),
+                   "diversity": diversity(mf, diversity_pairs, seed),
+                   "multimodality": multimodality([mf[g] for g in groups.values()]), **claims(real)}
+
+    def sample_row(actions: np.ndarray) -> dict:  # actions (S, K, 32, 24)
+        f = matcher.motion_features(actions.reshape(S * K, 32, 24)).reshape(S, K, -1)
+        fids = [frechet_distance(f[cap, r % K], mf[b]) for r, ((_, b), cap) in enumerate(zip(halves, caption_of))]
+        return {"fid": float(np.mean(fids)), "fid_std": float(np.std(fids)),
+                **r_precision(f.reshape(S * K, -1), tf, gen_true, gen_distr),
+                "diversity": diversity(f.reshape(S * K, -1), diversity_pairs, seed),
+                "multimodality": multimodality(list(f)), **claims(actions.reshape(S * K, 32, 24))}
+
+    generated = {}
+    for name, model in models.items():
+        t0 = time.perf_counter()
+        generated[name] = generate_all(model, sentences, K, seed)
+        out[name] = sample_row(generated[name])
+        log.info("%s/%s: %d x %d samples evaluated in %.1f s", split, name, S, K, time.perf_counter() - t0)
+    pool_actions = np.stack([c.action for c in pool])
+    out["random"] = sample_row(pool_actions[random_clip])
+    out["_generated"] = generated  # for quality(); removed before writing
+    return out
+
+
+def quality(clips, generated: dict) -> dict:
+    """The earlier raw-action figures (``quality.json``): sample diversity of flattened actions,
+    motion energy and its ratio to the real clips', asymmetry."""
+    real = np.stack([c.action for c in clips])
+    e_real = metrics.motion_energy(real)
+    out = {"real": {"diversity": metrics.within_group_distance(clips), "motion_energy": e_real,
+                    "asymmetry": asymmetry(real)}}
+    for name, acts in generated.items():
+        e = metrics.motion_energy(acts.reshape(-1, *acts.shape[2:]))
+        out[name] = {"diversity": metrics.sample_diversity(acts), "motion_energy": e,
+                     "motion_energy_ratio": e / e_real, "asymmetry": asymmetry(acts.reshape(-1, *acts.shape[2:]))}
+    out["targets"] = {"diversity_min": TARGET_DIVERSITY_FRACTION * REAL_GROUP_DISTANCE,
+                      "motion_energy_ratio_range": [0.7, 1.3]}
+    return out
+
+
+def evaluate_models(gan, baseline, ds, split: str = "test", samples: int = 8, seed: int = 0) -> dict:
+    """The raw-action figures of :func:`quality` for the GAN and the baseline (either may be None)."""
+    clips = ds.split(split)
+    sentences = sorted({s for c in clips for s in c.captions})
+    gen = {name: generate_all(m, sentences, samples, seed) for name, m in (("gan", gan), ("baseline", baseline))
+           if m is not None}
+    return {"split": split, "sentences": len(sentences), "clips": len(clips), "samples_per_sentence": samples,
+            **quality(clips, gen)}
+
+
+# -- reporting ----------------------------------------------------------------------------------
+def markdown_table(r: dict) -> str:
+    head = ("| | FID ↓ | R-prec. top-1 ↑ | top-2 ↑ | top-3 ↑ | matching dist. ↓ | diversity → | "
+            "multimodality | motion energy (× real) | asymmetry (× real) |")
+    rows = [head, "| --- |" + " ---: |" * 9]
+    for k in ROWS:
+        if k not in r:
+            continue
+        d = r[k]
+        rows.append(f"| {k} | {d['fid']:.3f} ± {d['fid_std']:.3f} | {d['r_precision_top1']:.3f} | "
+                    f"{d['r_precision_top2']:.3f} | {d['r_precision_top3']:.3f} | {d['matching_distance']:.3f} | "
+                    f"{d['diversity']:.3f} | {d['multimodality']:.3f} | {d['motion_energy']:.4f} "
+                    f"({d['motion_energy_ratio']:.2f}) | {d['asymmetry']:.3f} ({d['asymmetry_ratio']:.2f}) |")
+    return "\n".join(rows)
+
+
+def plot_metrics(r: dict, png: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [k for k in ROWS if k in r]
+    colors = {"real": "#4c72b0", "gan": "#dd8452", "baseline": "#55a868", "random": "#8c8c8c"}
+    fig, axes = plt.subplots(2, 5, figsize=(16, 6))
+    for ax, m in zip(axes.flat, METRICS):
+        vals = [r[k][m] for k in names]
+        err = [r[k]["fid_std"] for k in names] if m == "fid" else None
+        ax.bar(names, vals, yerr=err, color=[colors[k] for k in names], capsize=3)
+        if m.startswith("r_precision"):
+            ax.axhline(int(m[-1]) / 32, color="k", ls=":", lw=1, label="chance")
+            ax.legend(fontsize=7)
+        ax.set_title(m.replace("_", " "), fontsize=10)
+        ax.tick_params(axis="x", labelsize=8)
+        ax.grid(axis="y", alpha=0.3)
+    axes.flat[-1].axis("off")
+    axes.flat[-1].text(0, 0.5, f"{r['split']} split\n{r['caption_groups']} caption groups\n{r['clips']} clips\n"
+                       f"{r['captions']} captions\n{r['samples_per_caption']} samples / caption", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(png, dpi=90)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m t2a_model.evaluate", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", help="dataset folder (default: $T2A_DATA)")
+    ap.add_argument("--out", default="out/eval")
+    ap.add_argument("--split", default="both", choices=("test", "val", "both"))
+    ap.add_argument("--samples", type=int, default=10, help="samples (z draws) per caption (default 10)")
+    ap.add_argument("--gan", default="gan", help="'gan' (the shipped GAN) or a model folder")
+    ap.add_argument("--baseline", default="baseline", help="'baseline' (the shipped baseline) or a model folder")
+    ap.add_argument("--matcher", help="matcher folder (default: models/t2a_matcher)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--fid-repeats", type=int, default=10)
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    import torch
+
+    from .checkpoint import ModelFileError
+    from .matching import Matcher
+    from .sample import Text2Action, models_dir
+
+    torch.set_num_threads(args.threads)
+    splits = ("test", "val") if args.split == "both" else (args.split,)
+    try:
+        ds = load_dataset(args.data)
+        matcher = Matcher.load(args.matcher or models_dir() / "t2a_matcher")
+        models = {"gan": Text2Action.load(args.gan), "baseline": Text2Action.load(args.baseline)}
+        results = {sp: evaluate_split(ds, sp, matcher, models, args.samples, args.seed, args.fid_repeats)
+                   for sp in splits}
+    except (DatasetError, ValueError, RuntimeError, ModelFileError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    md = []
+    for sp, r in results.items():
+        gen = r.pop("_generated")
+        q = {"split": sp, "sentences": r["captions"], "clips": r["clips"], "samples_per_sentence": args.samples,
+             **quality(ds.split(sp), gen)}
+        if sp == splits[0]:
+            (out / "quality.json").write_text(json.dumps(q, indent=1))
+        plot_metrics(r, out / f"metrics_{sp}.png")
+        md.append(f"### {sp} split ({r['caption_groups']} caption groups, {r['clips']} clips, {r['captions']} captions, "
+                  f"{args.samples} samples per caption)\n\n{markdown_table(r)}\n")
+    first = results[splits[0]]
+    doc = {**{k: first[k] for k in ROWS}, "split": splits[0], "splits": results,
+           "settings": {"samples": args.samples, "seed": args.seed, "fid_repeats": args.fid_repeats,
+                        "candidates": 32, "diversity_pairs": 300, "matcher": str(args.matcher or "models/t2a_matcher"),
+                        "gan": str(models["gan"].path), "baseline": str(models["baseline"].path)}}
+    (out / "metrics.json").write_text(json.dumps(doc, indent=1))
+    text = "\n".join(md)
+    (out / "metrics.md").write_text(text)
+    print(text)
+    print(f"wrote {out / 'metrics.json'}, {out / 'metrics.md'}, " + ", ".join(str(out / f"metrics_{s}.png") for s in splits))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
