@@ -72,10 +72,11 @@ class LanguageNode(Node):
         self.declare_parameter("num_samples", 1)  # sample 0 is executed; all are drawn on /t2a/skeleton
         self.status = StatusReporter(self)
         model = self.get_parameter("model").value
-        try:
-            from t2a_model import Text2Action
-            from t2a_model.checkpoint import ModelFileError
+        # imported before the try: a Ctrl-C during this import must not meet an unbound name below
+        from t2a_model import Text2Action
+        from t2a_model.checkpoint import ModelFileError
 
+        try:
             t0 = time.perf_counter()
             self.model = Text2Action.load(model)
             self.model.generate("a person waves qzx", 1, seed=0)  # warm-up, with an OOV word: imports gensim now
