@@ -21,7 +21,9 @@ on PyPI).
 * A node that exits on its own (a crash, a missing model) is reported with its exit code
   and the last lines it wrote, the others are stopped and the launcher exits non-zero
   (the node's exit code, or 1): a suite with a missing node would swallow sentences
-  silently. Exit code 0 means it was stopped by a signal and every node exited cleanly.
+  silently. Exit code 0 means it was stopped by a signal and every node exited cleanly
+  (code 0, or by that signal when it came while the node was still importing); 1 when a
+  node had to be killed.
 
 :class:`Suite` is the reusable part (the demo and the latency benchmark start the suite
 with it); it imports nothing of ROS.
@@ -332,7 +334,12 @@ def main(argv=None) -> int:
     say("stopped: " + ", ".join(f"{n} exit {code}" for n, code in codes.items()))
     if failed:
         return next((c.proc.returncode for c in failed if c.proc.returncode and c.proc.returncode > 0), 1)
-    return 0 if all(code == 0 for code in codes.values()) else 1
+    return 0 if all(stopped_cleanly(code) for code in codes.values()) else 1
+
+
+def stopped_cleanly(code: int | None) -> bool:
+    """Exit code 0, or death by the SIGINT/SIGTERM we sent (a node still importing has no handler yet)."""
+    return code in (0, -signal.SIGINT, -signal.SIGTERM, 128 + signal.SIGINT, 128 + signal.SIGTERM)
 
 
 if __name__ == "__main__":
