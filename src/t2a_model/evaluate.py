@@ -102,12 +102,13 @@ def frechet_distance(a: np.ndarray, b: np.ndarray, eps: float = 1e-6) -> float:
 
 
 def r_precision(motion: np.ndarray, texts: np.ndarray, true_index: np.ndarray, distractors: np.ndarray,
-                top_k: int = 3) -> dict:
+                top_k: int = 3, seed: int = 0) -> dict:
     """R-precision top-1..top_k and matching distance.
 
     ``motion`` (N, D): one feature per motion; ``texts`` (S, D): caption features;
     ``true_index`` (N,): each motion's caption; ``distractors`` (N, C-1): the other candidate
-    captions. A motion scores at rank r when r candidates are strictly closer than its caption.
+    captions. A motion's rank is the number of candidates closer than its caption; candidates
+    exactly as close (identical caption features) are ranked in random order (``seed``).
     """
     motion, texts = _features(motion, "motion"), _features(texts, "texts")
     true_index, distractors = np.asarray(true_index, np.int64), np.asarray(distractors, np.int64)
@@ -118,7 +119,9 @@ def r_precision(motion: np.ndarray, texts: np.ndarray, true_index: np.ndarray, d
         raise ValueError("a motion's own caption is among its distractors")
     d_true = np.linalg.norm(motion - texts[true_index], axis=1)
     d_other = np.linalg.norm(motion[:, None, :] - texts[distractors], axis=2)
-    rank = (d_other < d_true[:, None]).sum(1)
+    closer = (d_other < d_true[:, None] - 1e-12).sum(1)
+    ties = (np.abs(d_other - d_true[:, None]) <= 1e-12).sum(1)
+    rank = closer + np.floor(np.random.default_rng(seed).random(len(d_true)) * (ties + 1)).astype(np.int64)
     out = {f"r_precision_top{k}": float((rank < k).mean()) for k in range(1, top_k + 1)}
     out["matching_distance"] = float(d_true.mean())
     return out
