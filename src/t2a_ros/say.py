@@ -38,6 +38,7 @@ LANGUAGE, RETARGET, BRIDGE = "t2a_language", "t2a_retarget", "baxter_bridge"
 SENTENCE_TOPIC = "/t2a/sentence"
 JOINT_STATES_TOPIC = "/baxter/joint_states"
 POSE_TOPIC = "/t2a/pose_sequence"
+TRAJECTORY_TOPIC = "/baxter/joint_trajectory"
 #: a joint state "shows motion" when a joint is this far from where it was at publishing, rad
 #: (at rest the simulated joints stay put to 1e-20 rad)
 MOTION_EPS = 1e-4
@@ -124,7 +125,8 @@ class SentenceFollower:
     """An rclpy node that publishes sentences and follows them (used by say, the demo and the benchmark).
 
     ``rclpy.init()`` must have been called. ``record=True`` keeps every joint state
-    ``(monotonic time, positions)`` in :attr:`states` and every pose sequence in :attr:`poses`.
+    ``(monotonic time, positions)`` in :attr:`states`, every pose sequence in :attr:`poses`
+    and the point times of every trajectory in :attr:`trajectories`.
     """
 
     def __init__(self, name: str | None = None, record: bool = False):
@@ -149,11 +151,15 @@ class SentenceFollower:
         self.record = record
         self.states: list[tuple[float, np.ndarray]] = []
         self.poses: list[tuple[float, np.ndarray]] = []
+        self.trajectories: list[tuple[float, np.ndarray]] = []  #: (arrival, time_from_start of each point, s)
         if record:
+            from trajectory_msgs.msg import JointTrajectory
+
             from t2a_ros.convert import msg_to_pose_sequence
 
             self._to_poses = msg_to_pose_sequence
             self.node.create_subscription(Float32MultiArray, POSE_TOPIC, self._on_poses, reliable)
+            self.node.create_subscription(JointTrajectory, TRAJECTORY_TOPIC, self._on_trajectory, reliable)
         self.events: list[Event] = []
         self.joint_names: tuple[str, ...] = ()
         self.last: np.ndarray | None = None
@@ -193,6 +199,10 @@ class SentenceFollower:
             self.poses.append((time.monotonic(), self._to_poses(msg)))
         except ValueError:
             pass
+
+    def _on_trajectory(self, msg) -> None:
+        times = np.array([p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in msg.points])
+        self.trajectories.append((time.monotonic(), times))
 
     # -- spinning
     def spin_until(self, predicate: Callable[[], bool], timeout: float) -> bool:
