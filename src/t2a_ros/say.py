@@ -295,12 +295,6 @@ class SentenceFollower:
                     o.code, o.reason = EXIT_UNFINISHED, f"still moving after {timeout:g} s (last stage: {phase})"
                 break
             self.executor.spin_once(timeout_sec=0.005)
-            if o.first_motion is not None and not announced_motion:
-                announced_motion = True
-                say(f"[{o.first_motion:6.3f} s] moving: the first joint state off the start pose")
-                if until == "motion":
-                    o.code = EXIT_DONE
-                    break
             while seen < len(self.events):
                 ev = self.events[seen]
                 seen += 1
@@ -348,6 +342,12 @@ class SentenceFollower:
                             o.code, o.reason = EXIT_DONE, ""
                         finish_grace = time.monotonic() + 0.3
                 if finished:
+                    break
+            if o.first_motion is not None and not announced_motion and not finished:
+                announced_motion = True
+                say(f"[{o.first_motion:6.3f} s] moving: the first joint state off the start pose")
+                if until == "motion":
+                    o.code = EXIT_DONE
                     break
         self._watch = None
         return o
