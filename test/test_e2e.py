@@ -313,7 +313,8 @@ def test_bad_inputs_are_rejected_and_the_node_stays_up(suite):
         assert ev[2]["stage"] == "rejected", f"{label}: {ev}"
         assert reason in ev[2]["reason"], f"{label}: reason {ev[2]['reason']!r}"
         assert lang.alive(), lang.output()
-    assert lang.output().count("sentence rejected") >= len(BAD_INPUTS), "no log line for each rejection"
+    # the status is published just before the log line is written: give the log a moment
+    suite.wait(lambda: lang.output().count("sentence rejected") >= len(BAD_INPUTS), 3, "a log line per rejection")
     t0 = suite.say("a person raises both arms")
     suite.wait(lambda: suite.language_event(t0, "a person raises both arms"), 10, "a good sentence after the bad ones")
     assert suite.language_event(t0, "a person raises both arms")[2]["stage"] == "generated"
