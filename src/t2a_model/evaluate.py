@@ -180,6 +180,8 @@ def evaluate_split(ds, split: str, matcher, models: dict, samples: int = 10, see
 
     if samples < 2:
         raise ValueError("samples must be at least 2 (multimodality needs two samples of a caption)")
+    if fid_repeats < 1:
+        raise ValueError(f"fid_repeats must be at least 1, got {fid_repeats}")
     clips, pool = ds.split(split), ds.split("train")
     if len(clips) < 4:
         raise ValueError(f"the {split} split has {len(clips)} clips; the evaluation needs at least 4")
@@ -207,7 +209,7 @@ def evaluate_split(ds, split: str, matcher, models: dict, samples: int = 10, see
         return {"motion_energy": e, "asymmetry": a, "motion_energy_ratio": e / e_real, "asymmetry_ratio": a / a_real}
 
     out = {"split": split, "clips": len(clips), "captions": S, "caption_groups": len({c.group for c in clips}),
-           "samples_per_caption": K, "fid_half_size": [int(len(a)) for a, _ in halves[:1]][0]}
+           "samples_per_caption": K, "fid_half_size": int(len(halves[0][0]))}
     fids = [frechet_distance(mf[a], mf[b]) for a, b in halves]
     groups = {}
     for i, c in enumerate(clips):
@@ -353,6 +355,7 @@ def main(argv=None) -> int:
     doc = {**{k: first[k] for k in ROWS}, "split": splits[0], "splits": results,
            "settings": {"samples": args.samples, "seed": args.seed, "fid_repeats": args.fid_repeats,
                         "candidates": 32, "diversity_pairs": 300, "matcher": str(args.matcher or "models/t2a_matcher"),
+                        "matcher_val": matcher.meta.get("val_saved_checkpoint"),
                         "gan": str(models["gan"].path), "baseline": str(models["baseline"].path)}}
     (out / "metrics.json").write_text(json.dumps(doc, indent=1))
     text = "\n".join(md)
