@@ -274,3 +274,18 @@ def test_shipped_matcher_ranks_real_pairs_above_chance(real_data):
     assert r["random"]["r_precision_top3"] < r["real"]["r_precision_top3"]
     assert r["random"]["r_precision_top3"] == pytest.approx(3 / 32, abs=0.05)
     assert r["real"]["fid"] < r["random"]["fid"]
+
+
+def test_evaluate_models_keeps_the_raw_action_figures(eval_fixture):
+    from t2a_model import Text2Action
+    from t2a_model.data import load_dataset
+    from t2a_model.evaluate import evaluate_models
+
+    root, data, env = eval_fixture
+    ds = load_dataset(data, cache_dir=env["T2A_CACHE"])
+    r = evaluate_models(Text2Action.load(root / "models" / "t2a_gan"), Text2Action.load(root / "models" / "t2a_baseline"),
+                        ds, "test", samples=3)
+    for k in ("real", "gan", "baseline"):
+        assert {"diversity", "motion_energy", "asymmetry"} <= set(r[k])
+    assert r["baseline"]["diversity"] < 1e-4 < r["gan"]["diversity"]  # the baseline ignores z
+    assert r["gan"]["motion_energy_ratio"] == pytest.approx(r["gan"]["motion_energy"] / r["real"]["motion_energy"])

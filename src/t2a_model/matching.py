@@ -6,11 +6,13 @@ Two encoders map a caption and a (32, 24) action into one 128-dim space, both ou
 L2-normalised, so that a caption lies close to the motions it describes:
 
 * text: the matcher's **own** FastText word embeddings (trained on the training split's
-  captions with :func:`t2a_model.embedding.train_embedding`, so the evaluator does not
-  share anything with the GAN it judges) -> a bidirectional GRU -> linear;
+  captions with :func:`t2a_model.embedding.train_embedding`, then centred, so the evaluator
+  shares nothing with the GAN it judges) -> a bidirectional GRU; its last states and the
+  mean word vector -> linear;
 * motion: two 1-D convolutions over time (32 -> 16 frames) -> a bidirectional GRU -> linear.
 
-Training is contrastive (InfoNCE, both directions, in-batch negatives, temperature tau):
+Training is contrastive (InfoNCE, both directions, in-batch negatives, temperature tau;
+AdamW with weight decay, dropout 0.2):
 a batch holds one random caption of each of B training clips; clips of the **same caption
 group** as the anchor are not used as negatives, since their captions describe them too.
 Early stopping on the validation split's R-precision of real pairs (mean of top-1, 2, 3; the
@@ -49,14 +51,16 @@ NUM_CANDIDATES = 32  #: R-precision: the true caption and 31 others (Guo et al.)
 
 @dataclass
 class MatcherConfig:
+    # Defaults: the best of a short sweep on val R-precision (hidden 128 / no dropout / tau 0.05
+    # ranked 0.11-0.13 top-1 and 0.26-0.28 top-3; this smaller, regularised one 0.14 and 0.31).
     n_e: int = 64  #: word-embedding size
-    text_hidden: int = 128  #: GRU units per direction
-    motion_conv: int = 64  #: channels of the first temporal convolution
-    motion_hidden: int = 128  #: channels of the second convolution and GRU units per direction
+    text_hidden: int = 64  #: GRU units per direction
+    motion_conv: int = 32  #: channels of the first temporal convolution
+    motion_hidden: int = 64  #: channels of the second convolution and GRU units per direction
     dim: int = 128  #: the shared feature space
     tau: float = 0.1  #: InfoNCE temperature
-    dropout: float = 0.0  #: on the word vectors and the motion convolution features (training only)
-    text_mean: bool = False  #: also feed the mean word vector (bag of words) to the text output layer
+    dropout: float = 0.2  #: on the word vectors and the motion convolution features (training only)
+    text_mean: bool = True  #: also feed the mean word vector (bag of words) to the text output layer
     max_words: int = 40
 
     def to_dict(self) -> dict:
@@ -67,7 +71,7 @@ class MatcherConfig:
         return cls(**{k: v for k, v in d.items() if k in cls.__dataclass_fields__})
 
 
-TINY = MatcherConfig(n_e=16, text_hidden=32, motion_conv=16, motion_hidden=32, dim=32)
+TINY = MatcherConfig(n_e=16, text_hidden=32, motion_conv=16, motion_hidden=32, dim=32, dropout=0.0)
 
 
 class TextEncoder(nn.Module):
@@ -303,7 +307,7 @@ def centred(emb: WordEmbedding) -> WordEmbedding:
 def train_matcher(train_clips, val_clips, cfg: MatcherConfig = MatcherConfig(), *, epochs: int = 200,
                   patience: int = 20, batch: int = 64, lr: float = 1e-3, seed: int = 0,
                   max_seconds: float = 270.0, embedding: WordEmbedding | None = None,
-                  embedding_epochs: int = 30, weight_decay: float = 0.0) -> tuple[Matcher, list[dict]]:
+                  embedding_epochs: int = 30, weight_decay: float = 1e-2) -> tuple[Matcher, list[dict]]:
     """Train on ``train_clips``; keep the weights of the epoch with the best val R-precision."""
     if len(train_clips) < 2 or len(val_clips) < 2:
         raise ValueError(f"need at least 2 training and 2 validation clips, got {len(train_clips)} and {len(val_clips)}")
@@ -356,7 +360,7 @@ def train_matcher(train_clips, val_clips, cfg: MatcherConfig = MatcherConfig(), 
     m.motion.load_state_dict(best_state[1])
     m.text.eval(), m.motion.eval()
     m.meta = {"best": best_state[2], "epochs_run": len(history), "train_seconds": round(time.perf_counter() - t0, 1),
-              "seed": seed, "batch": batch, "lr": lr, "train_clips": len(train_clips), "val_clips": len(val_clips)}
+              "seed": seed, "batch": batch, "lr": lr, "weight_decay": weight_decay, "train_clips": len(train_clips), "val_clips": len(val_clips)}
     return m, history
 
 
