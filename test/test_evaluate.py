@@ -289,3 +289,15 @@ def test_evaluate_models_keeps_the_raw_action_figures(eval_fixture):
         assert {"diversity", "motion_energy", "asymmetry"} <= set(r[k])
     assert r["baseline"]["diversity"] < 1e-4 < r["gan"]["diversity"]  # the baseline ignores z
     assert r["gan"]["motion_energy_ratio"] == pytest.approx(r["gan"]["motion_energy"] / r["real"]["motion_energy"])
+
+
+def test_r_precision_group_bootstrap_std():
+    rng, texts, groups, true = _one_hot_setup(N=2000)
+    d = draw_distractors(true, groups, rng)
+    r = r_precision(texts[true], texts, true, d, item_groups=true % 8)
+    assert r["r_precision_top1_std"] == 0.0  # every group is perfect: no spread
+    motion = texts[true].copy()
+    motion[true % 8 >= 4] = texts[(true[true % 8 >= 4] + 1) % 64]  # half of the groups always wrong
+    r = r_precision(motion, texts, true, d, item_groups=true % 8)
+    assert r["r_precision_top1"] == pytest.approx(0.5, abs=0.05)
+    assert 0.08 < r["r_precision_top1_std"] < 0.3  # ~ sqrt(0.25 / 8) for 8 groups

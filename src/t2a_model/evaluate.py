@@ -102,13 +102,16 @@ def frechet_distance(a: np.ndarray, b: np.ndarray, eps: float = 1e-6) -> float:
 
 
 def r_precision(motion: np.ndarray, texts: np.ndarray, true_index: np.ndarray, distractors: np.ndarray,
-                top_k: int = 3, seed: int = 0) -> dict:
+                top_k: int = 3, seed: int = 0, item_groups: np.ndarray | None = None, bootstrap: int = 200) -> dict:
     """R-precision top-1..top_k and matching distance.
 
     ``motion`` (N, D): one feature per motion; ``texts`` (S, D): caption features;
     ``true_index`` (N,): each motion's caption; ``distractors`` (N, C-1): the other candidate
     captions. A motion's rank is the number of candidates closer than its caption; candidates
     exactly as close (identical caption features) are ranked in random order (``seed``).
+    With ``item_groups`` (N,), the caption group of each motion, ``r_precision_top<k>_std`` is
+    the standard deviation over ``bootstrap`` resamplings of the caption groups (the unit that
+    varies: a split has only ~15 of them).
     """
     motion, texts = _features(motion, "motion"), _features(texts, "texts")
     true_index, distractors = np.asarray(true_index, np.int64), np.asarray(distractors, np.int64)
@@ -124,6 +127,17 @@ def r_precision(motion: np.ndarray, texts: np.ndarray, true_index: np.ndarray, d
     rank = closer + np.floor(np.random.default_rng(seed).random(len(d_true)) * (ties + 1)).astype(np.int64)
     out = {f"r_precision_top{k}": float((rank < k).mean()) for k in range(1, top_k + 1)}
     out["matching_distance"] = float(d_true.mean())
+    if item_groups is not None:
+        item_groups = np.asarray(item_groups)
+        if item_groups.shape != (len(motion),):
+            raise ValueError(f"item_groups must have one entry per motion, got {item_groups.shape}")
+        names, g = np.unique(item_groups, return_inverse=True)
+        rng = np.random.default_rng(seed + 1)
+        count = np.bincount(g, minlength=len(names)).astype(np.float64)
+        for k in range(1, top_k + 1):
+            hits = np.bincount(g, weights=(rank < k).astype(np.float64), minlength=len(names))
+            draws = rng.integers(len(names), size=(bootstrap, len(names)))
+            out[f"r_precision_top{k}_std"] = float(np.std(hits[draws].sum(1) / count[draws].sum(1)))
     return out
 
 
@@ -196,6 +210,7 @@ def evaluate_split(ds, split: str, matcher, models: dict, samples: int = 10, see
     # shared draws: every row sees the same distractors, halvings and caption choices
     gen_true = np.repeat(np.arange(S), K)
     gen_distr = draw_distractors(gen_true, groups_of, rng)
+    gen_groups = np.array([min(groups_of[s]) for s in gen_true])  # a caption in two groups counts for the first
     pair_clip, pair_sent = real_pairs(clips, sentences)
     pair_distr = draw_distractors(pair_sent, groups_of, rng)
     halves = _halvings(clips, fid_repeats, rng)
@@ -215,7 +230,8 @@ def evaluate_split(ds, split: str, matcher, models: dict, samples: int = 10, see
     for i, c in enumerate(clips):
         groups.setdefault(c.group, []).append(i)
     out["real"] = {"fid": float(np.mean(fids)), "fid_std": float(np.std(fids)),
-                   **r_precision(mf[pair_clip], tf, pair_sent, pair_distr),
+                   **r_precision(mf[pair_clip], tf, pair_sent, pair_distr,
+                                 item_groups=np.array([clips[c].group for c in pair_clip])),
                    "diversity": diversity(mf, diversity_pairs, seed),
                    "multimodality": multimodality([mf[g] for g in groups.values()]), **claims(real)}
 
@@ -223,7 +239,7 @@ def evaluate_split(ds, split: str, matcher, models: dict, samples: int = 10, see
         f = matcher.motion_features(actions.reshape(S * K, 32, 24)).reshape(S, K, -1)
         fids = [frechet_distance(f[cap, r % K], mf[b]) for r, ((_, b), cap) in enumerate(zip(halves, caption_of))]
         return {"fid": float(np.mean(fids)), "fid_std": float(np.std(fids)),
-                **r_precision(f.reshape(S * K, -1), tf, gen_true, gen_distr),
+                **r_precision(f.reshape(S * K, -1), tf, gen_true, gen_distr, item_groups=gen_groups),
                 "diversity": diversity(f.reshape(S * K, -1), diversity_pairs, seed),
                 "multimodality": multimodality(list(f)), **claims(actions.reshape(S * K, 32, 24))}
 
@@ -274,11 +290,20 @@ def markdown_table(r: dict) -> str:
         if k not in r:
             continue
         d = r[k]
-        rows.append(f"| {k} | {d['fid']:.3f} ± {d['fid_std']:.3f} | {d['r_precision_top1']:.3f} | "
-                    f"{d['r_precision_top2']:.3f} | {d['r_precision_top3']:.3f} | {d['matching_distance']:.3f} | "
+        rows.append(f"| {k} | {d['fid']:.3f} ± {d['fid_std']:.3f} | {d['r_precision_top1']:.3f} ± "
+                    f"{d['r_precision_top1_std']:.3f} | {d['r_precision_top2']:.3f} | {d['r_precision_top3']:.3f} ± "
+                    f"{d['r_precision_top3_std']:.3f} | {d['matching_distance']:.3f} | "
                     f"{d['diversity']:.3f} | {d['multimodality']:.3f} | {d['motion_energy']:.4f} "
                     f"({d['motion_energy_ratio']:.2f}) | {d['asymmetry']:.3f} ({d['asymmetry_ratio']:.2f}) |")
     return "\n".join(rows)
+
+
+LEGEND = ("FID and matching distance: lower is better; R-precision: higher (chance 0.031 / 0.063 / 0.094); "
+          "diversity: closer to real is better; multimodality: spread across z for one caption (0: z is ignored; "
+          "real: spread across the clips of one caption group); motion energy and asymmetry: the value and, in "
+          "brackets, its ratio to the real clips'. Features: models/t2a_matcher (128-dim, unit length). "
+          "FID: mean ± std over random halvings of the real clips (same sample size for every row); "
+          "R-precision ± std over bootstrap resamplings of the caption groups.")
 
 
 def plot_metrics(r: dict, png: Path) -> None:
@@ -351,6 +376,7 @@ def main(argv=None) -> int:
         plot_metrics(r, out / f"metrics_{sp}.png")
         md.append(f"### {sp} split ({r['caption_groups']} caption groups, {r['clips']} clips, {r['captions']} captions, "
                   f"{args.samples} samples per caption)\n\n{markdown_table(r)}\n")
+    md.append(LEGEND + "\n")
     first = results[splits[0]]
     doc = {**{k: first[k] for k in ROWS}, "split": splits[0], "splits": results,
            "settings": {"samples": args.samples, "seed": args.seed, "fid_repeats": args.fid_repeats,
