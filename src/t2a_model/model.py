@@ -28,6 +28,7 @@ class T2AConfig:
     n_z: int = 16  #: noise per frame
     T_o: int = 32  #: output frames (3.2 s at 10 fps)
     max_words: int = 40  #: longest accepted sentence, in tokens
+    z_rho: float = 0.0  #: frame-to-frame correlation of z_t (0: the paper's i.i.d. draw; see sample_z)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -35,6 +36,26 @@ class T2AConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "T2AConfig":
         return cls(**{k: v for k, v in d.items() if k in cls.__dataclass_fields__})
+
+
+def sample_z(batch: int, cfg: T2AConfig, generator: torch.Generator | None = None, device=None) -> torch.Tensor:
+    """z_1..z_To, each z_t ~ N(0, I) with n_z values (Eq. 11), shape (batch, T_o, n_z).
+
+    With ``cfg.z_rho = 0`` the frames are drawn independently, as in the paper. With
+    0 < rho < 1 they form a stationary AR(1) process, z_t = rho z_{t-1} + sqrt(1 - rho^2) e_t:
+    every z_t is still exactly N(0, I), but consecutive frames are correlated, so noise
+    moves the pose smoothly instead of making it jitter.
+    """
+    eps = torch.randn(batch, cfg.T_o, cfg.n_z, generator=generator)
+    rho = float(cfg.z_rho)
+    if rho:
+        z = torch.empty_like(eps)
+        z[:, 0] = eps[:, 0]
+        k = (1.0 - rho * rho) ** 0.5
+        for t in range(1, cfg.T_o):
+            z[:, t] = rho * z[:, t - 1] + k * eps[:, t]
+        eps = z
+    return eps if device is None else eps.to(device)
 
 
 class TextEncoder(nn.Module):

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from .checkpoint import load_model_dir
+from .model import sample_z
 from .pose import normalize_pose
 
 MAX_CHARS = 1000
@@ -104,13 +105,11 @@ class Text2Action:
             mask[i, :len(ei)] = True
         e_t = torch.from_numpy(e).to(self.device).repeat_interleave(num_samples, 0)
         m_t = torch.from_numpy(mask).to(self.device).repeat_interleave(num_samples, 0)
-        shape = (len(sentences) * num_samples, self.cfg.T_o, self.cfg.n_z)
         if self.kind == "baseline":
             z = None  # the likelihood baseline was trained, and is used, with z = 0
-        elif seed is None:
-            z = torch.randn(shape)
         else:
-            z = torch.randn(shape, generator=torch.Generator().manual_seed(int(seed)))
+            gen = None if seed is None else torch.Generator().manual_seed(int(seed))
+            z = sample_z(len(sentences) * num_samples, self.cfg, gen)
         x = self.G(self.E(e_t), m_t, None if z is None else z.to(self.device))
         actions = normalize_pose(x.float().cpu().numpy()).astype(np.float32)
         actions = actions.reshape(len(sentences), num_samples, self.cfg.T_o, self.cfg.n_x)

@@ -34,7 +34,7 @@ import torch
 from .checkpoint import save_model_dir
 from .data import DatasetError, load_dataset
 from .embedding import WordEmbedding, train_embedding
-from .model import (Autoencoder, Discriminator, Generator, T2AConfig, TextEncoder, autoencoder_loss,
+from .model import (sample_z, Autoencoder, Discriminator, Generator, T2AConfig, TextEncoder, autoencoder_loss,
                     discriminator_loss, generator_loss)
 from . import metrics
 
@@ -42,8 +42,12 @@ log = logging.getLogger("t2a_model.train")
 
 #: The paper's hyper-parameters, and the measured CPU schedule (see models/MODEL_CARD.md).
 SCHEDULES = {
-    "paper": dict(epochs1=250, epochs2=400, batch=32, lr1=5e-5, lr2=2e-6, pairs="all", beta1_2=0.9, amp="none"),
-    "cpu": dict(epochs1=100, epochs2=60, batch=64, lr1=1e-3, lr2=1e-4, pairs="clip", beta1_2=0.5, amp="bf16"),
+    "paper": dict(epochs1=250, epochs2=400, batch=32, lr1=5e-5, lr_d=2e-6, lr_g=2e-6, pairs="all", beta1_2=0.9,
+                  amp="none", z_rho=0.0),
+    # ~1/10 of the paper's steps, so larger learning rates; D 5x faster than G (two time-scale
+    # updates): at 1e-4 D stayed at chance for 15 epochs and G never got a useful signal.
+    "cpu": dict(epochs1=30, epochs2=50, batch=64, lr1=1e-3, lr_d=1e-3, lr_g=2e-4, pairs="clip", beta1_2=0.5,
+                amp="bf16", z_rho=0.9),
 }
 CSV_FIELDS = ["stage", "epoch", "wall_s", "loss", "loss_x", "loss_e", "val_loss", "val_loss_x", "val_loss_e",
               "d_loss", "g_loss", "d_real", "d_fake", "val_d_loss", "val_g_loss", "val_diversity", "val_energy_ratio"]
@@ -167,13 +171,13 @@ def validate_stage2(E, G, D, corpus: Corpus, seed: int, num_samples: int = 4, ma
     pairs = corpus.pairs[np.random.default_rng(seed).permutation(len(corpus.pairs))[:512]]
     x, e, mask = corpus.batch(pairs)
     h = E(e)
-    z = torch.randn(len(pairs), G.cfg.T_o, G.cfg.n_z, generator=gen).to(x.device)
+    z = sample_z(len(pairs), G.cfg, gen, x.device)
     fake = G(h, mask, z)
     d_loss = discriminator_loss(D(x, h, mask), D(fake, h, mask)).item()
     g_loss = generator_loss(D(fake, h, mask)).item()
     si = np.random.default_rng(seed + 1).permutation(len(corpus.sentences))[:max_sentences]
     e, mask = corpus.sentence_batch(np.repeat(si, num_samples))
-    z = torch.randn(len(si) * num_samples, G.cfg.T_o, G.cfg.n_z, generator=gen).to(e.device)
+    z = sample_z(len(si) * num_samples, G.cfg, gen, e.device)
     samples = G(E(e), mask, z).cpu().numpy().reshape(len(si), num_samples, G.cfg.T_o, -1)
     real = corpus.actions.cpu().numpy()
     out = {
@@ -203,9 +207,12 @@ def main(argv=None) -> int:
     ap.add_argument("--epochs2", type=int)
     ap.add_argument("--batch", type=int)
     ap.add_argument("--lr1", type=float, help="stage-1 Adam learning rate")
-    ap.add_argument("--lr2", type=float, help="stage-2 Adam learning rate for D and G")
+    ap.add_argument("--lr2", type=float, help="stage-2 Adam learning rate for both D and G")
+    ap.add_argument("--lr-d", dest="lr_d", type=float, help="stage-2 Adam learning rate for D")
+    ap.add_argument("--lr-g", dest="lr_g", type=float, help="stage-2 Adam learning rate for G")
     ap.add_argument("--pairs", choices=("all", "clip"), help="an epoch is every pair, or one caption per clip")
     ap.add_argument("--amp", choices=("none", "bf16"), help="bfloat16 autocast for the forward passes")
+    ap.add_argument("--z-rho", dest="z_rho", type=float, help="frame-to-frame correlation of z (0: i.i.d., the paper)")
     ap.add_argument("--device", default="cpu", help="cpu or cuda")
     ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch default)")
     ap.add_argument("--seed", type=int, default=0)
@@ -218,7 +225,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     sched = dict(SCHEDULES[args.schedule])
-    for k in ("epochs1", "epochs2", "batch", "lr1", "lr2", "pairs", "amp"):
+    if args.lr2 is not None:
+        sched["lr_d"] = sched["lr_g"] = args.lr2
+    for k in ("epochs1", "epochs2", "batch", "lr1", "lr_d", "lr_g", "pairs", "amp", "z_rho"):
         if getattr(args, k) is not None:
             sched[k] = getattr(args, k)
     if args.device.startswith("cuda") and not torch.cuda.is_available():
@@ -242,6 +251,10 @@ def main(argv=None) -> int:
         train_clips = train_clips[:args.max_clips]
         val_clips = val_clips[:max(4, args.max_clips // 10)]
     cfg = T2AConfig(n=32, n_x_proj=32, n_e_proj=16, n_e=16) if args.tiny else T2AConfig()
+    cfg.z_rho = float(sched["z_rho"])
+    if not 0.0 <= cfg.z_rho < 1.0:
+        print(f"error: --z-rho must be in [0, 1), got {cfg.z_rho}", file=sys.stderr)
+        return 2
 
     emb_path = run / "embedding.safetensors"
     if args.resume and emb_path.is_file():
@@ -320,8 +333,8 @@ def main(argv=None) -> int:
         E.requires_grad_(False)
         E.eval()
         betas = (sched["beta1_2"], 0.999)
-        opt_d = torch.optim.Adam(D.parameters(), lr=sched["lr2"], betas=betas)
-        opt_g = torch.optim.Adam(G.parameters(), lr=sched["lr2"], betas=betas)
+        opt_d = torch.optim.Adam(D.parameters(), lr=sched["lr_d"], betas=betas)
+        opt_g = torch.optim.Adam(G.parameters(), lr=sched["lr_g"], betas=betas)
         s2, s2_best = run / "stage2.pt", run / "stage2_best.pt"
         start, best = 0, float("inf")
         if args.resume and s2.is_file():
@@ -339,7 +352,7 @@ def main(argv=None) -> int:
             tot, n = np.zeros(4), 0
             for b in _batches(train.epoch_pairs(sched["pairs"], rng), sched["batch"]):
                 x, e, mask = train.batch(b)
-                z = torch.randn(len(b), cfg.T_o, cfg.n_z, device=device)
+                z = sample_z(len(b), cfg, device=device)
                 with amp():
                     with torch.no_grad():
                         h = E(e)
