@@ -333,6 +333,15 @@ def plot_metrics(r: dict, png: Path) -> None:
     plt.close(fig)
 
 
+def _shown(path) -> str:
+    """A path relative to the working directory when it lies below it (for files to commit)."""
+    p = Path(path).resolve()
+    try:
+        return str(p.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(p)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m t2a_model.evaluate", description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", help="dataset folder (default: $T2A_DATA)")
@@ -357,7 +366,8 @@ def main(argv=None) -> int:
     splits = ("test", "val") if args.split == "both" else (args.split,)
     try:
         ds = load_dataset(args.data)
-        matcher = Matcher.load(args.matcher or models_dir() / "t2a_matcher")
+        matcher_path = Path(args.matcher) if args.matcher else models_dir() / "t2a_matcher"
+        matcher = Matcher.load(matcher_path)
         models = {"gan": Text2Action.load(args.gan), "baseline": Text2Action.load(args.baseline)}
         results = {sp: evaluate_split(ds, sp, matcher, models, args.samples, args.seed, args.fid_repeats)
                    for sp in splits}
@@ -380,9 +390,9 @@ def main(argv=None) -> int:
     first = results[splits[0]]
     doc = {**{k: first[k] for k in ROWS}, "split": splits[0], "splits": results,
            "settings": {"samples": args.samples, "seed": args.seed, "fid_repeats": args.fid_repeats,
-                        "candidates": 32, "diversity_pairs": 300, "matcher": str(args.matcher or "models/t2a_matcher"),
+                        "candidates": 32, "diversity_pairs": 300, "matcher": _shown(matcher_path),
                         "matcher_val": matcher.meta.get("val_saved_checkpoint"),
-                        "gan": str(models["gan"].path), "baseline": str(models["baseline"].path)}}
+                        "gan": _shown(models["gan"].path), "baseline": _shown(models["baseline"].path)}}
     (out / "metrics.json").write_text(json.dumps(doc, indent=1))
     text = "\n".join(md)
     (out / "metrics.md").write_text(text)
