@@ -115,7 +115,8 @@ def record(sentence: str, *, model: str | None, seed: int | None, domain_id: int
 
 class SkeletonPainter:
     """The generated human skeleton as (H, W, 3) pictures: an orthographic view from the
-    front (``azimuth`` deg to the side, ``elevation`` deg from above), drawn with PIL.
+    front (``azimuth`` deg to the side, ``elevation`` deg from above; the defaults match
+    the robot camera :data:`CAMERA`), drawn with PIL.
 
     Right arm red, left arm blue, head and shoulders grey; nearer bones are drawn last.
     """
@@ -123,7 +124,7 @@ class SkeletonPainter:
     SUPERSAMPLE = 3
     COLORS = ((90, 90, 90), (90, 90, 90), (214, 39, 40), (214, 39, 40), (90, 90, 90), (31, 119, 180), (31, 119, 180))
 
-    def __init__(self, joints: np.ndarray, width: int, height: int, azimuth: float = 20.0, elevation: float = 10.0):
+    def __init__(self, joints: np.ndarray, width: int, height: int, azimuth: float = 0.0, elevation: float = 12.0):
         from t2a_model.pose import BONES
 
         self.bones = BONES
