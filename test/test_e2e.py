@@ -318,6 +318,8 @@ def test_bad_inputs_are_rejected_and_the_node_stays_up(suite):
     t0 = suite.say("a person raises both arms")
     suite.wait(lambda: suite.language_event(t0, "a person raises both arms"), 10, "a good sentence after the bad ones")
     assert suite.language_event(t0, "a person raises both arms")[2]["stage"] == "generated"
+    # leave the pipeline quiet for the next test: this sentence's trajectory runs to its end
+    suite.wait(lambda: suite.events(t0, "baxter_bridge", "done"), 60, "the good sentence's trajectory to finish")
 
 
 def _say(*args, timeout=120):
@@ -326,6 +328,10 @@ def _say(*args, timeout=120):
 
 
 def test_say_exits_0_when_done_and_nonzero_when_rejected(suite):
+    t0 = time.monotonic()
+    # quiet: no trajectory still to start or finish (stillness alone can fall in the gap
+    # between a sentence's generation and the start of its trajectory)
+    suite.wait(lambda: time.monotonic() - max([e[0] for e in suite.events(0.0)] + [0.0]) > 1.5, 60, "a quiet pipeline")
     suite.wait_still()
     good = _say("a woman drinks a coffee", "--timeout", "90")
     assert good.returncode == 0, good.stdout + good.stderr

@@ -144,7 +144,7 @@ class SentenceFollower:
         self.node = Node(name or f"t2a_say_{os.getpid()}")
         reliable = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.pub = self.node.create_publisher(String, SENTENCE_TOPIC, reliable)
-        self.node.create_subscription(DiagnosticStatus, "/t2a/status", self._on_status, STATUS_QOS)
+        self.status_sub = self.node.create_subscription(DiagnosticStatus, "/t2a/status", self._on_status, STATUS_QOS)
         self.node.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_state,
                                       QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                                                  reliability=ReliabilityPolicy.BEST_EFFORT))
@@ -216,8 +216,11 @@ class SentenceFollower:
     def wait_ready(self, timeout: float) -> str | None:
         """None once the language node listens and joint states arrive; else what is missing."""
         def ready():
+            # matched publishers, not just discovered ones: the graph can still list nodes
+            # that died less than a DDS lease ago, and a status sent before our reader is
+            # matched to a node's writer is lost
             return (self.pub.get_subscription_count() > 0 and self.last is not None
-                    and self.node.count_publishers("/t2a/status") >= 3)
+                    and self.status_sub.get_publisher_count() >= 3)
 
         self.spin_until(ready, timeout)
         missing = []
@@ -225,7 +228,7 @@ class SentenceFollower:
             missing.append(f"nothing subscribes to {SENTENCE_TOPIC} (is t2a_language running?)")
         if self.last is None:
             missing.append(f"no message on {JOINT_STATES_TOPIC} (is baxter_bridge running?)")
-        if not missing and self.node.count_publishers("/t2a/status") < 3:
+        if not missing and self.status_sub.get_publisher_count() < 3:
             missing.append("fewer than three nodes publish /t2a/status (is t2a_retarget running?)")
         if missing:
             return "; ".join(missing) + f" after {timeout:g} s, ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}"
