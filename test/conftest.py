@@ -28,6 +28,10 @@ _DOMAIN = os.environ.get("T2A_TEST_DOMAIN_ID") or str(random.Random(os.getpid() 
 os.environ["ROS_DOMAIN_ID"] = _DOMAIN
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.pop("ROS_LOCALHOST_ONLY", None)  # deprecated in Jazzy; the range above replaces it
+# Fast DDS over UDP only: its shared-memory transport leaves segments in /dev/shm behind every
+# process a test kills, and a later participant that lands on a stale port misses data
+# (seen here as a `say` that heard one node's status and not the others').
+os.environ.setdefault("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
 os.environ.setdefault("PYTHONUNBUFFERED", "1")
 
 
