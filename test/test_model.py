@@ -190,3 +190,24 @@ def test_generate_cli(tiny_run, tmp_path):
     assert np.load(out).shape == (3, 32, 24)
     res = subprocess.run([sys.executable, "-m", "t2a_model.generate", "   "], capture_output=True, text=True, env=env)
     assert res.returncode == 2 and "empty" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_fast_numpy_decoder_matches_the_torch_generator():
+    from t2a_model.fastgen import FastEncoder, FastGenerator
+    from t2a_model.model import sample_z
+
+    torch.manual_seed(3)
+    cfg = T2AConfig(n=32, n_x_proj=24, n_e_proj=16, n_e=16, z_rho=0.5)
+    E, G = TextEncoder(cfg), Generator(cfg)
+    G.x0.copy_(torch.randn(24))
+    e = torch.randn(3, 6, cfg.n_e)
+    mask = torch.tensor([[1] * 6, [1] * 4 + [0] * 2, [1] * 2 + [0] * 4], dtype=torch.bool)
+    z = sample_z(3, cfg, torch.Generator().manual_seed(0))
+    fast = FastGenerator(G)
+    with torch.no_grad():
+        h = E(e)
+        np.testing.assert_allclose(FastEncoder(E)(e.numpy()), h.numpy(), atol=1e-5, rtol=1e-4)
+        for zz in (z, None):
+            ref = G(h, mask, zz).numpy()
+            out = fast(h.numpy(), mask.numpy(), None if zz is None else zz.numpy())
+            np.testing.assert_allclose(out, ref, atol=1e-4, rtol=1e-4)

@@ -20,10 +20,15 @@ import numpy as np
 import torch
 
 from .checkpoint import load_model_dir
+from .fastgen import FastEncoder, FastGenerator
 from .model import sample_z
 from .pose import normalize_pose
 
 MAX_CHARS = 1000
+#: Up to this many sequences at once the NumPy encoder and decoder (t2a_model.fastgen) is faster than the
+#: eager PyTorch loop on a CPU (measured for one sample: generate() p50 3.0 ms against 7.9 ms); above it,
+#: matrix-matrix products dominate and PyTorch's are the faster ones.
+FAST_MAX_BATCH = 1
 MODEL_NAMES = {"gan": "t2a_gan", "baseline": "t2a_baseline"}
 
 
@@ -66,6 +71,7 @@ class Text2Action:
         self.device = torch.device(device)
         self.cfg, self.E, self.G, self.embedding, self.meta = load_model_dir(self.path, self.device)
         self.kind = self.meta.get("kind", "gan")
+        self._fast = (FastEncoder(self.E), FastGenerator(self.G)) if self.device.type == "cpu" else None
 
     @classmethod
     def load(cls, path: str | os.PathLike | None = None, device: str = "cpu") -> "Text2Action":
@@ -110,8 +116,12 @@ class Text2Action:
         else:
             gen = None if seed is None else torch.Generator().manual_seed(int(seed))
             z = sample_z(len(sentences) * num_samples, self.cfg, gen)
-        x = self.G(self.E(e_t), m_t, None if z is None else z.to(self.device))
-        actions = normalize_pose(x.float().cpu().numpy()).astype(np.float32)
+        if self._fast is not None and len(e_t) <= FAST_MAX_BATCH:
+            fast_E, fast_G = self._fast
+            x = fast_G(fast_E(e_t.numpy()), m_t.numpy(), None if z is None else z.numpy())
+        else:
+            x = self.G(self.E(e_t), m_t, None if z is None else z.to(self.device)).float().cpu().numpy()
+        actions = normalize_pose(x).astype(np.float32)
         actions = actions.reshape(len(sentences), num_samples, self.cfg.T_o, self.cfg.n_x)
         return Generation(actions[0] if single else actions, [t for _, t, _ in encoded], [o for _, _, o in encoded])
 
