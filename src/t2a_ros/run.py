@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import signal
-import sys
 from typing import Callable
 
 import rclpy
@@ -51,7 +50,3 @@ def spin_node(factory: Callable[[], "rclpy.node.Node"], args=None) -> int:
         if rclpy.ok():
             rclpy.try_shutdown()
     return code
-
-
-def exit_with(code: int) -> None:
-    sys.exit(code)
