@@ -27,7 +27,6 @@ import random
 import re
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np

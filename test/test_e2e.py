@@ -328,7 +328,6 @@ def _say(*args, timeout=120):
 
 
 def test_say_exits_0_when_done_and_nonzero_when_rejected(suite):
-    t0 = time.monotonic()
     # quiet: no trajectory still to start or finish (stillness alone can fall in the gap
     # between a sentence's generation and the start of its trajectory)
     suite.wait(lambda: time.monotonic() - max([e[0] for e in suite.events(0.0)] + [0.0]) > 1.5, 60, "a quiet pipeline")

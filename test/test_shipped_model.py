@@ -2,7 +2,6 @@
 meets the quality targets of the model card on the held-out test caption groups."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -12,10 +12,8 @@ after tokenisation (see :func:`t2a_model.data.tokenize`).
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Iterable
 
 import numpy as np
 

@@ -34,7 +34,7 @@ import torch
 from .checkpoint import save_model_dir
 from .data import DatasetError, load_dataset
 from .embedding import WordEmbedding, train_embedding
-from .model import (sample_z, Autoencoder, Discriminator, Generator, T2AConfig, TextEncoder, autoencoder_loss,
+from .model import (sample_z, Autoencoder, Discriminator, T2AConfig, autoencoder_loss,
                     discriminator_loss, generator_loss)
 from . import metrics
 

@@ -28,8 +28,6 @@ from __future__ import annotations
 import sys
 import time
 
-import numpy as np
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
@@ -40,7 +38,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
 
 from baxter_sim.robot import ARM_JOINTS
-from baxter_sim.sim import BaxterSim, RealTimeRunner, TrajectoryError, TrajectoryEvent, resolve_pose
+from baxter_sim.sim import BaxterSim, RealTimeRunner, TrajectoryError, TrajectoryEvent
 
 from .run import spin_node
 from .status import StatusReporter
