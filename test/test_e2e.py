@@ -275,9 +275,10 @@ def test_sentence_moves_robot_along_its_trajectory(suite):
     n_traj = len(suite.trajectories)
     t0 = suite.say("a man is waving his hand")
     suite.wait(lambda: suite.events(t0, "baxter_bridge", "executing"), 20, "the bridge to execute")
-    stages = [e[2]["stage"] for e in suite.status if e[0] >= t0]
+    # DDS orders the messages of each writer, not across the three nodes
+    stages = [e[2]["stage"] for e in suite.events(t0, "t2a_language")]
     assert stages[:2] == ["accepted", "generated"], stages
-    assert "retargeted" in stages
+    assert suite.events(t0, "t2a_retarget", "retargeted")
     t_exec = suite.events(t0, "baxter_bridge", "executing")[0][0]
     assert len(suite.trajectories) == n_traj + 1
     traj = suite.trajectories[-1][1]
@@ -364,8 +365,11 @@ def test_flood_of_200_sentences_newest_wins_bounded_memory_flat(suite):
     superseded = [e for e in suite.events(t0, "t2a_language", "rejected") if e[2].get("reason") == "superseded"]
     assert generated and generated[-1][2]["sentence"] == sentences[-1], "the newest sentence did not win"
     # the bound: DDS keeps the last 10 sentences, the language node one pending, the retarget
-    # node's queue 10 pose sequences; each trajectory replaces the running one (no backlog)
-    assert len(executing) <= 40, f"{len(executing)} trajectories executed for a 1 s flood"
+    # node's queue 10 pose sequences; each trajectory replaces the running one (no backlog):
+    # at most one trajectory per generated action, each executed once, quiet soon after
+    ids = [e[2].get("trajectory") for e in executing]
+    assert len(ids) == len(set(ids)), f"a trajectory executed twice: {ids}"
+    assert 1 <= len(executing) <= len(generated), f"{len(executing)} trajectories for {len(generated)} actions"
     assert len(generated) + len(superseded) <= 200
     assert t_quiet - t_end < 10.0, f"the suite was still busy {t_quiet - t_end:.1f} s after the flood"
     # still responsive

@@ -11,7 +11,9 @@ the bridge's) and every joint that moved, by how much.
 
 Statuses are matched to the sentence by order of events: the language node's carry the
 sentence; the retarget node's (no sentence) count from our ``generated`` on, and the
-bridge's by the trajectory id of the ``executing`` status that follows.
+bridge's by the trajectory id of the ``executing`` status that follows. DDS orders the
+messages of one writer only, so retarget and bridge statuses that arrive after publishing
+but before our ``generated`` are held and taken once it arrives.
 
 Exit codes: 0 done and the robot moved; 1 rejected (by any node) or its trajectory was
 replaced by a newer one; 2 nothing moved within ``--timeout``; 3 still moving at the
@@ -277,6 +279,8 @@ class SentenceFollower:
         say = progress or (lambda text: None)
         deadline = o.t_sent + timeout
         seen = 0
+        early: list[Event] = []  # downstream statuses that arrived before our 'generated'
+        replay: list[Event] = []
         phase = "sent"  # sent -> accepted -> generated (-> retargeted) -> executing -> done
         announced_motion = False
         finished = False
@@ -298,16 +302,26 @@ class SentenceFollower:
                     o.code, o.reason = EXIT_UNFINISHED, f"still moving after {timeout:g} s (last stage: {phase})"
                 break
             self.executor.spin_once(timeout_sec=0.005)
-            while seen < len(self.events):
-                ev = self.events[seen]
-                seen += 1
-                o.events.append(ev)
+            while seen < len(self.events) or replay:
+                if replay:
+                    ev = replay.pop(0)
+                else:
+                    ev = self.events[seen]
+                    seen += 1
+                    o.events.append(ev)
+                if ev.node in (RETARGET, BRIDGE) and phase in ("sent", "accepted"):
+                    # statuses of different writers may arrive out of order: keep the downstream
+                    # ones until our 'generated' arrives, then take them in their order
+                    early.append(ev)
+                    continue
                 line = f"[{at(ev.t):6.3f} s] {ev.stage} ({ev.node}): {ev.message}"
                 if ev.node == LANGUAGE and _sentence_matches(ev.values.get("sentence", ""), o.sentence):
                     if ev.stage in ("accepted", "generated") and phase in ("sent", "accepted"):
                         o.stages[ev.stage] = at(ev.t)
                         phase = ev.stage
                         say(line)
+                        if phase == "generated":
+                            replay, early = early + replay, []
                     elif ev.stage == "rejected" and phase in ("sent", "accepted"):
                         o.stages["rejected"] = at(ev.t)
                         o.code, o.reason = EXIT_REJECTED, f"rejected by {ev.node}: {ev.values.get('reason', ev.message)}"
