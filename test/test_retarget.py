@@ -143,6 +143,35 @@ def test_collision_repair_on_crossed_arms(rt):
     assert_within_limits(rt, traj)
 
 
+def _near_contact_configurations(rt, n: int, seed: int, margin=None) -> list[np.ndarray]:
+    """Pinocchio configurations within a few mm of the collision margin's boundary: bisection
+    between the rest posture and random colliding configurations, then a step either side."""
+    rng = np.random.default_rng(seed)
+    col, free, out = rt.collision, rt.rest_posture, []
+    while len(out) < n:
+        qa = rng.uniform(rt.lower, rt.upper)
+        if not col.in_collision_exhaustive(rt.ik.full_q(qa), margin):
+            continue
+        lo, hi = 0.0, 1.0
+        for _ in range(12):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (lo, mid) if col.in_collision_exhaustive(rt.ik.full_q(free + mid * (qa - free)), margin) else (mid, hi)
+        out += [rt.ik.full_q(free + s * (qa - free)) for s in (lo - 0.002, lo, hi, hi + 0.002)]
+    return out
+
+
+@pytest.mark.parametrize("margin", [None, 0.02], ids=["checker margin", "repair margin"])
+def test_broad_phase_agrees_with_exhaustive_near_contact(rt, margin):
+    col = rt.collision
+    qs = _near_contact_configurations(rt, 60, seed=4, margin=margin)
+    fast = [col.in_collision(q, margin=margin) for q in qs]
+    assert fast == [col.in_collision_exhaustive(q, margin=margin) for q in qs]
+    assert 0 < sum(fast) < len(qs)
+    # the named pairs (sphere broad phase + coal) agree with both
+    assert [bool(col.first_collision(q, margin=margin)) for q in qs] == fast
+    assert [bool(col.colliding_pairs(q, margin=margin)) for q in qs] == fast
+
+
 def test_broad_phase_agrees_with_exhaustive(rt):
     rng = np.random.default_rng(9)
     col = rt.collision

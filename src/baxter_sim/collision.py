@@ -10,10 +10,14 @@ pair already within the safety margin at Pinocchio's neutral configuration (e.g.
 shoulder links against the torso they are mounted on). Collisions within one arm are
 left to the joint limits.
 
-Cost: a narrow-phase test of ~300 pairs every frame would take longer than the whole
-retargeting budget, so :meth:`SelfCollision.in_collision` first runs a broad phase on
-bounding spheres (one vectorised numpy test of all pairs) and calls coal only for the
-pairs whose spheres come within the margin.
+Cost: a narrow-phase test of all ~500 pairs takes ~160 us, longer than a frame's share
+of the retargeting budget, so :meth:`SelfCollision.in_collision` runs Pinocchio's
+broad-phase manager (``pin.BroadPhaseManager_*`` over coal's collision managers: forward
+kinematics, geometry placements, an AABB broad phase inflated by the security margin and
+the narrow phase of the surviving pairs, all in C++; ~18 us for a collision-free
+configuration, measured). :meth:`SelfCollision.colliding_pairs`, which names the pairs,
+runs a broad phase on bounding spheres (numpy) and coal on the pairs whose spheres come
+within the margin; both agree with the exhaustive test (``test_retarget.py``).
 """
 
 from __future__ import annotations
@@ -24,6 +28,10 @@ import pinocchio as pin
 from .robot import Baxter, arm_joint_names
 
 DEFAULT_MARGIN = 0.01  #: m; objects closer than this count as colliding
+#: coal's broad phase used by :meth:`SelfCollision.in_collision`: for Baxter's 41 objects the
+#: all-pairs AABB test was fastest (18 us against 23 us for sweep-and-prune and 26 us for the
+#: dynamic AABB tree per collision-free configuration, this 2-core CPU)
+BROAD_PHASE = pin.BroadPhaseManager_NaiveCollisionManager
 
 
 def _local_bounding_sphere(geom) -> tuple[np.ndarray, float]:
@@ -101,38 +109,32 @@ class SelfCollision:
         pb = np.array([b for _, b in self.pairs], dtype=int)
         self._pa, self._pb = pa, pb
         self._reach = self._radii[pa] + self._radii[pb] + self.margin
-        self._joints = np.unique(self._parent)
-        self._joint_index = np.searchsorted(self._joints, self._parent)
         self._by_margin: dict = {}
+        self._manager = BROAD_PHASE(m, gm, self.geom_data)
 
     def _set_margin(self) -> None:
         for req in self.geom_data.collisionRequests:
             req.security_margin = self.margin
 
     def _data_for(self, margin: float | None):
-        """Geometry data whose collision requests use ``margin`` (m), made once per value."""
+        """(geometry data whose collision requests use ``margin`` (m), sphere reach per pair
+        (m), broad-phase manager over that data), made once per value."""
         if margin is None or margin == self.margin:
-            return self.geom_data, self._reach
+            return self.geom_data, self._reach, self._manager
         key = float(margin)
         if key not in self._by_margin:
             gd = self.geom_model.createData()
             for req in gd.collisionRequests:
                 req.security_margin = key
-            self._by_margin[key] = (gd, self._radii[self._pa] + self._radii[self._pb] + key)
+            self._by_margin[key] = (gd, self._radii[self._pa] + self._radii[self._pb] + key,
+                                    BROAD_PHASE(self.model, self.geom_model, gd))
         return self._by_margin[key]
 
     # -- queries ----------------------------------------------------------------------
     def _sphere_centres(self) -> np.ndarray:
         """World centres (n_objects, 3) of the bounding spheres; needs forward kinematics done."""
-        oMi = self.data.oMi
-        R = np.empty((len(self._joints), 3, 3))
-        p = np.empty((len(self._joints), 3))
-        for k, j in enumerate(self._joints):
-            M = oMi[int(j)]
-            R[k] = M.rotation
-            p[k] = M.translation
-        idx = self._joint_index
-        return np.einsum("nij,nj->ni", R[idx], self._centres_local) + p[idx]
+        H = np.array(self.data.oMi)[self._parent]  # (n_objects, 4, 4) parent-joint placements
+        return np.einsum("nij,nj->ni", H[:, :3, :3], self._centres_local) + H[:, :3, 3]
 
     def colliding_pairs(self, q: np.ndarray, first_only: bool = False, margin: float | None = None) -> list[tuple[str, str]]:
         """Names of the object pairs closer than the margin (m) at ``q`` (Pinocchio's q).
@@ -141,7 +143,7 @@ class SelfCollision:
         one so that a repaired frame is not left on the boundary of the checked margin.
         """
         m, d, gm = self.model, self.data, self.geom_model
-        gd, reach = self._data_for(margin)
+        gd, reach, _ = self._data_for(margin)
         pin.forwardKinematics(m, d, q)
         c = self._sphere_centres()
         dist = np.linalg.norm(c[self._pa] - c[self._pb], axis=1)
@@ -159,8 +161,17 @@ class SelfCollision:
 
     def in_collision(self, q: np.ndarray, margin: float | None = None) -> bool:
         """True when any checked pair is closer than the margin (m) at ``q`` (Pinocchio's q)."""
-        return bool(self.colliding_pairs(q, first_only=True, margin=margin))
+        _, _, manager = self._data_for(margin)
+        return bool(pin.computeCollisions(self.model, self.data, manager, q, True))
 
-    def in_collision_exhaustive(self, q: np.ndarray) -> bool:
-        """The same test without the broad phase: coal on every pair (for checking the checker)."""
-        return bool(pin.computeCollisions(self.model, self.data, self.geom_model, self.geom_data, q, True))
+    def first_collision(self, q: np.ndarray, margin: float | None = None) -> list[tuple[str, str]]:
+        """[] when ``q`` is collision-free, else the names of one colliding pair (the fast
+        test first; the pair is named only when there is one)."""
+        if not self.in_collision(q, margin):
+            return []
+        return self.colliding_pairs(q, first_only=True, margin=margin)
+
+    def in_collision_exhaustive(self, q: np.ndarray, margin: float | None = None) -> bool:
+        """The same test without a broad phase: coal on every pair (for checking the checker)."""
+        gd = self._data_for(margin)[0]
+        return bool(pin.computeCollisions(self.model, self.data, self.geom_model, gd, q, True))

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg.lapack import dposv as posv
 
 from .robot import ARMS, ARM_JOINTS, Baxter, arm_joint_names
 
@@ -167,7 +168,9 @@ class BoneIK:
             r = targets - r
             Jt = J.transpose(0, 2, 1)
             g = (Jt @ r[..., None])[..., 0] + cfg.posture_weight * (posture - qa) + ws * (prev - qa)
-            dq = np.linalg.solve(Jt @ J + eye, g[..., None])[..., 0]
+            H = Jt @ J + eye
+            dq = np.empty((2, 7))  # H is SPD: Cholesky solves (LAPACK dposv), one per arm
+            dq[0], dq[1] = posv(H[0], g[0])[1], posv(H[1], g[1])[1]
             # Active set: a joint at a limit that the step pushes further out is frozen
             # and the step re-solved without it, so the other joints compensate.
             blocked = ((qa <= lower + 1e-9) & (dq < 0)) | ((qa >= upper - 1e-9) & (dq > 0))
@@ -177,11 +180,11 @@ class BoneIK:
                 Jft = Jf.transpose(0, 2, 1)
                 Hf = Jft @ Jf + eye + self._freeze_eye * blocked[:, None, :]
                 gf = g * free
-                dq = np.linalg.solve(Hf, gf[..., None])[..., 0]
+                dq[0], dq[1] = posv(Hf[0], gf[0])[1], posv(Hf[1], gf[1])[1]
             big = np.abs(dq).max()
             if big > cfg.max_step:  # trust region: keeps the Gauss-Newton step in its valid range
                 dq *= cfg.max_step / big
-            q_new = np.clip(qa + dq, lower, upper)
+            q_new = np.minimum(np.maximum(qa + dq, lower), upper)
             step = np.abs(q_new - qa).max()
             qa = q_new
             if step < cfg.step_tol:

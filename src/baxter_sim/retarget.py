@@ -18,8 +18,8 @@
 3. **Self-collision** (:mod:`baxter_sim.collision`): a frame whose solution brings an
    arm within the margin of the other arm or the body is repaired by moving it back
    toward the previous collision-free frame, as little as needed (bisection on the
-   straight joint-space line). Frames that cannot be repaired are listed in
-   ``info["unrepaired_frames"]``.
+   straight joint-space line). The previous frame is collision-free by construction,
+   so a repair cannot fail (``info["unrepaired_frames"]`` is always empty).
 4. **Time scaling** (:mod:`baxter_sim.timescale`): the nominal timing is 10 frames/s;
    segments are stretched (never shortened) until no joint exceeds its URDF velocity
    limit times ``velocity_safety`` nor ``acceleration_limit``. With a ``start``
@@ -101,6 +101,9 @@ class Retargeter:
             raise ValueError(f"acceleration_limit must be positive, got {self.config.acceleration_limit}")
         self.max_acceleration = np.array(acc)  #: rad/s^2
         self.rest_posture = self.ik.posture.copy()  #: the IK seed for a first frame (rad)
+        if self.config.repair_margin < self.config.collision_margin:
+            raise ValueError(f"repair_margin ({self.config.repair_margin} m) must not be below "
+                             f"collision_margin ({self.config.collision_margin} m)")
         if self.collision is not None and self.collision.in_collision(self.ik.full_q(self.rest_posture)):
             raise RuntimeError("the IK rest posture is in self-collision; the repair has no safe fallback")
 
@@ -111,28 +114,31 @@ class Retargeter:
         out = np.empty((len(bones), len(self.joint_names)))
         seed = None
         safe = self.rest_posture
-        repaired, unrepaired, pairs = [], [], set()
+        repaired, pairs = [], set()
         for k, b in enumerate(bones):
             q = self.ik.solve(b, seed)
             if self.collision is not None:
-                hit = self.collision.colliding_pairs(self.ik.full_q(q), first_only=True)
+                hit = self.collision.first_collision(self.ik.full_q(q))
                 if hit:
                     pairs.update(hit)
-                    q, ok = self._repair(safe, q)
-                    (repaired if ok else unrepaired).append(k)
-                if k not in unrepaired:
-                    safe = q
+                    q = self._repair(safe, q)
+                    repaired.append(k)
+                safe = q
             out[k] = q
             seed = q
-        info = {"repaired_frames": repaired, "unrepaired_frames": unrepaired,
-                "collision_pairs": sorted(pairs)}
+        # "unrepaired_frames" stays empty: see _repair (kept in the info for its readers)
+        info = {"repaired_frames": repaired, "unrepaired_frames": [], "collision_pairs": sorted(pairs)}
         return out, info
 
-    def _repair(self, safe: np.ndarray, bad: np.ndarray) -> tuple[np.ndarray, bool]:
-        """The point nearest ``bad`` on the segment safe -> bad that is collision-free."""
+    def _repair(self, safe: np.ndarray, bad: np.ndarray) -> np.ndarray:
+        """The point nearest ``bad`` on the segment safe -> bad that is collision-free.
+
+        ``safe`` is collision-free by construction: the rest posture (checked in
+        ``__init__``), a frame that passed the check, or a repaired frame, which passed it
+        with the larger repair margin (a pair within the checker's margin is within the
+        repair margin too). So the repair cannot fail; at worst it returns ``safe``.
+        """
         col = self.collision
-        if col.in_collision(self.ik.full_q(safe)):
-            return bad, False
         lo, hi = 0.0, 1.0  # lo is free, hi collides
         for _ in range(self.config.repair_bisections):
             mid = 0.5 * (lo + hi)
@@ -140,7 +146,7 @@ class Retargeter:
                 hi = mid
             else:
                 lo = mid
-        return safe + lo * (bad - safe), True
+        return safe + lo * (bad - safe)
 
     def start_vector(self, start) -> np.ndarray:
         """A start configuration as (14,) rad in :attr:`joint_names` order.
