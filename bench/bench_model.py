@@ -1,6 +1,6 @@
 """Benchmark of the Text2Action model on this CPU: training throughput and generation latency.
 
-    python bench/bench_model.py [--repeats 5] [--threads 1]
+    python bench/bench_model.py [--repeats 5] [--threads 1] [--generation-only]
 
 Training samples/s, stage 1 (autoencoder on L_a) and stage 2 (one D step + one G step),
 for the plain eager fp32 loop at the paper's batch 32 against the CPU schedule's loop
@@ -74,6 +74,7 @@ def main():
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--words", type=int, default=10, help="sentence length in the training benchmark (mean is ~9)")
     ap.add_argument("--latency-runs", type=int, default=200)
+    ap.add_argument("--generation-only", action="store_true", help="skip the training part")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -82,6 +83,12 @@ def main():
     opt = torch.optim.Adam(ae.parameters(), 1e-4)
     opt_g, opt_d = torch.optim.Adam(ae.G.parameters(), 1e-4), torch.optim.Adam(D.parameters(), 1e-4)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s), n={cfg.n}, T_o={cfg.T_o}, {args.words} words")
+    if not args.generation_only:
+        train_bench(args, ae, D, opt, opt_g, opt_d)
+    generation_bench(args)
+
+
+def train_bench(args, ae, D, opt, opt_g, opt_d):
     print(f"{'training':28s} {'eager fp32 b32':>16s} {'cpu sched b64 bf16':>20s} {'ratio':>7s}")
     for name, fn in (("stage 1 (samples/s)", lambda B, amp: stage1_step(ae, opt, B, args.words, amp)),
                      ("stage 2 (samples/s)", lambda B, amp: stage2_step(ae, D, opt_g, opt_d, B, args.words, amp))):
@@ -93,6 +100,8 @@ def main():
         b, f = statistics.median(base), statistics.median(fast)
         print(f"{name:28s} {b:16.1f} {f:20.1f} {f / b:7.2f}x")
 
+
+def generation_bench(args):
     from t2a_model import Text2Action
 
     try:

@@ -202,12 +202,48 @@ def test_fast_numpy_decoder_matches_the_torch_generator():
     G.x0.copy_(torch.randn(24))
     e = torch.randn(3, 6, cfg.n_e)
     mask = torch.tensor([[1] * 6, [1] * 4 + [0] * 2, [1] * 2 + [0] * 4], dtype=torch.bool)
-    z = sample_z(3, cfg, torch.Generator().manual_seed(0))
     fast = FastGenerator(G)
     with torch.no_grad():
         h = E(e)
-        np.testing.assert_allclose(FastEncoder(E)(e.numpy()), h.numpy(), atol=1e-5, rtol=1e-4)
-        for zz in (z, None):
-            ref = G(h, mask, zz).numpy()
-            out = fast(h.numpy(), mask.numpy(), None if zz is None else zz.numpy())
-            np.testing.assert_allclose(out, ref, atol=1e-4, rtol=1e-4)
+        np.testing.assert_allclose(FastEncoder(E)(e.numpy()), h.numpy(), atol=1e-6, rtol=1e-5)
+        # one sample per sentence; 16 samples of one sentence (states shared); 8 of each of two
+        for S, reps in ((3, 1), (1, 16), (2, 8)):
+            z = sample_z(S * reps, cfg, torch.Generator().manual_seed(reps))
+            hs, ms = h[-S:], mask[-S:]
+            for zz in (z, None):
+                ref = G(hs.repeat_interleave(reps, 0), ms.repeat_interleave(reps, 0), zz).numpy()
+                out = fast(hs.numpy(), ms.numpy(), None if zz is None else zz.numpy(), reps=reps)
+                assert out.shape == ref.shape == (S * reps, cfg.T_o, cfg.n_x)
+                np.testing.assert_allclose(out, ref, atol=1e-5, rtol=1e-5)
+                if zz is not None:  # distinct z (and sentences): distinct actions
+                    assert not np.allclose(out[0], out[-1], atol=1e-3)
+
+
+def test_sample_z_is_the_ar1_recursion_bit_for_bit():
+    """Seeds keep giving the same z: sample_z equals the plain torch recursion exactly."""
+    from t2a_model.model import sample_z
+
+    for rho in (0.0, 0.5, 0.9):
+        cfg = T2AConfig(z_rho=rho)
+        for batch, seed in ((1, 0), (16, 7)):
+            eps = torch.randn(batch, cfg.T_o, cfg.n_z, generator=torch.Generator().manual_seed(seed))
+            ref = eps.clone()
+            for t in range(1, cfg.T_o):
+                ref[:, t] = rho * ref[:, t - 1] + (1.0 - rho * rho) ** 0.5 * eps[:, t] if rho else eps[:, t]
+            z = sample_z(batch, cfg, torch.Generator().manual_seed(seed))
+            assert z.dtype == torch.float32 and torch.equal(z, ref)
+
+
+def test_fast_and_torch_sampling_paths_agree(tiny_run, monkeypatch):
+    """generate() through the NumPy path (the default on a CPU) equals the PyTorch modules, same seed."""
+    from t2a_model import Text2Action, sample
+
+    root, _, _ = tiny_run
+    gan = Text2Action.load(root / "models" / "t2a_gan")
+    for sentences, n in (("someone will clap", 16), ("a man is going to wave now", 1),
+                         (["someone will dance", "a man is going to lift now"], 8)):
+        fast = gan.generate(sentences, n, seed=5)
+        monkeypatch.setattr(sample, "FAST_MAX_BATCH", 0)
+        ref = gan.generate(sentences, n, seed=5)
+        monkeypatch.undo()
+        np.testing.assert_allclose(fast, ref, atol=1e-5)

@@ -1,18 +1,26 @@
 """A NumPy twin of :class:`t2a_model.model.Generator` for fast CPU sampling.
 
-The same function as ``Generator.forward`` (Eqs. 8-17), rearranged for a batch of a few
-sentences, where the eager-PyTorch loop is bound by per-operator overhead:
+The same function as ``Generator.forward`` (Eqs. 8-17), rearranged so that each frame
+costs one matrix product with the cell's state instead of four:
 
-* the noise terms of Eqs. 11 and 16 (H_x' z_t and H_s z_t) are computed for all frames
-  at once before the loop;
-* Eq. 17 feeds Eq. 11 linearly (x_{t-1} = W_x g_{t-1} + b_x), so for t >= 2 the gates of
-  Eqs. 12-15 are folded into one product with [g_{t-1}, c_t]:
-  gates = (W_gx W_xx W_x + W_gg) g_{t-1} + (W_gx U_x') c_t + (W_gx H_x') z_t + const;
-  the first frame uses the given x_0 with g_0 = 0;
-* the outputs x_t = W_x g_t + b_x are one product after the loop.
+* c_t = sum_i alpha_ti h_i (Eq. 10) enters the cell only through linear maps (U_x' in
+  Eq. 11, U_g in Eq. 16), so those maps are applied to the few text states h_i once per
+  sentence, and each frame only mixes the results with alpha_t (T_i <= 40 values per
+  sample, against n = 256 for c_t itself);
+* Eq. 17 feeds Eq. 11 linearly (x_{t-1} = W_x g_{t-1} + b_x), and g_t (Eq. 16) is linear
+  in o'_t * C'_t, c_t and z_t; so all that the next frame needs from g_t -- the attention
+  query W_a g_t + b_a (Eq. 8), the gates' input (W_gx W_xx W_x + W_gg) g_t + W_gx H_x' z_{t+1}
+  + const (Eqs. 11-15) -- and the output x_t = W_x g_t + b_x are one product of
+  [o'_t * C'_t, z_t, z_{t+1}, 1] with a folded matrix, plus alpha_t times per-sentence terms;
+* sigmoid(a) = (1 + tanh(a / 2)) / 2, with the halving of a (and the outer one) folded into
+  the matrices: exact, as scaling by 1/2 is; so one tanh covers all four gates;
+* the first frame uses the given x_0 with g_0 = 0.
 
-The folded matrices are computed in float64 once, then kept in float32.
-``test/test_model.py`` checks it against the PyTorch module.
+Samples of one sentence share its text states, so the encoder runs once per sentence and
+the decoder takes ``reps`` samples of each (keys U_a h_i and the per-sentence terms are
+computed once). The state is kept as (features, samples) columns, the faster layout for
+OpenBLAS's products with few samples. The folded matrices are computed in float64 once, then
+kept in float32; ``test/test_model.py`` checks the result against the PyTorch module.
 """
 
 from __future__ import annotations
@@ -23,10 +31,12 @@ from .model import Generator
 
 
 class FastGenerator:
+    """G (Eqs. 8-17) for ``reps`` samples of each of S sentences; see the module's docstring."""
+
     def __init__(self, G: Generator):
         cfg = G.cfg
         self.cfg = cfg
-        n, nx, nxp = cfg.n, cfg.n_x, cfg.n_x_proj
+        n, nx, nxp, nz = cfg.n, cfg.n_x, cfg.n_x_proj, cfg.n_z
         sd = {k: v.detach().cpu().double().numpy() for k, v in G.state_dict().items()}
         Wa, ba = sd["attention.W_a.weight"], sd["attention.W_a.bias"]
         X, bX = sd["cell.x_proj.weight"], sd["cell.x_proj.bias"]
@@ -34,69 +44,88 @@ class FastGenerator:
         Gw, bG = sd["cell.gates.weight"], sd["cell.gates.bias"]
         Gx, Gg = Gw[:, :nxp], Gw[:, nxp:]
         O, bO = sd["cell.out.weight"], sd["cell.out.bias"]
+        Og, Oc, Oz = O[:, :n], O[:, n:2 * n], O[:, 2 * n:]  # W_g, U_g, H_s (Eq. 16)
         Wx, bx, x0 = sd["W_x.weight"], sd["W_x.bias"], sd["x0"]
-        f32 = np.float32
-        self.Ua_T = sd["attention.U_a.weight"].T.astype(f32)
-        self.va = sd["attention.v_a.weight"][0].astype(f32)
-        self.Wa_T, self.ba = Wa.T.astype(f32), ba.astype(f32)
-        Mg, Mc, Mz = Gx @ Xx @ Wx + Gg, Gx @ Xc, Gx @ Xz
-        self.W_gc = np.concatenate([Mg, Mc], axis=1).T.astype(f32)  # (2n, 4n)
-        self.Mc_T = Mc.T.astype(f32)
-        self.Mz_T = Mz.T.astype(f32)
-        self.m = (Gx @ (Xx @ bx + bX) + bG).astype(f32)  # t >= 2
-        self.m1 = (Gx @ (Xx @ x0 + bX) + bG).astype(f32)  # t = 1: x_0 given, g_0 = 0
-        self.O_T = O[:, :2 * n].T.astype(f32)  # [W_g U_g] for [o' * C', c]
-        self.Oz_T = O[:, 2 * n:].T.astype(f32)  # H_s
-        self.bO = bO.astype(f32)
-        self.Wx_T, self.bx = Wx.T.astype(f32), bx.astype(f32)
+        half = np.ones(4 * n)
+        half[:3 * n] = 0.5  # o', f', i' enter tanh halved
+        # rows of y: [query (n), gates (4n), x (n_x)]; from g: Y g
+        Y = np.concatenate([Wa, half[:, None] * (Gx @ Xx @ Wx + Gg), Wx], axis=0)
+        m = Gx @ (Xx @ bx + bX) + bG  # the gates' constant for t >= 2
+        self.W = np.concatenate([  # [o' * C' (as 2 o' * C'), z_t, z_{t+1}, 1] -> y
+            0.5 * Y @ Og, Y @ Oz,
+            np.concatenate([np.zeros((n, nz)), half[:, None] * (Gx @ Xz), np.zeros((nx, nz))]),
+            (Y @ bO + np.concatenate([ba, half * m, bx]))[:, None]], axis=1).astype(np.float32)
+        self.R_T = np.concatenate([half[:, None] * (Gx @ Xc), Y @ Oc]).T.astype(np.float32)  # c -> [gates, y]
+        self.Ua_T = sd["attention.U_a.weight"].T.astype(np.float32)
+        self.va = sd["attention.v_a.weight"][0].astype(np.float32)
+        self.y_init = np.concatenate([ba, half * (Gx @ (Xx @ x0 + bX) + bG)]).astype(np.float32)  # g_0 = 0
+        self.Zg0 = (half[:, None] * (Gx @ Xz)).astype(np.float32)  # H_x' z_1 for the first frame
 
-    def __call__(self, h: np.ndarray, mask: np.ndarray, z: np.ndarray | None) -> np.ndarray:
-        """h (B, T_i, n) float32, mask (B, T_i) bool, z (B, T_o, n_z) or None -> x (B, T_o, n_x)."""
-        cfg, n = self.cfg, self.cfg.n
-        B, T = h.shape[0], cfg.T_o
-        Uh = h @ self.Ua_T
-        neg = np.where(mask, np.float32(0), np.float32(-np.inf))
-        if z is None:
-            ZG = np.broadcast_to(self.m, (B, T, 4 * n)).copy()
-            ZO = np.broadcast_to(self.bO, (B, T, n))
-        else:
-            ZG = z @ self.Mz_T + self.m
-            ZO = z @ self.Oz_T + self.bO
-        ZG[:, 0] += self.m1 - self.m
-        g = np.zeros((B, n), np.float32)
-        C = np.zeros((B, n), np.float32)
-        gc = np.empty((B, 2 * n), np.float32)
-        oc_c = np.empty((B, 2 * n), np.float32)
-        gs = np.empty((B, T, n), np.float32)
-        Ti = h.shape[1]
-        act = np.empty_like(Uh)
+    def __call__(self, h: np.ndarray, mask: np.ndarray, z: np.ndarray | None, reps: int = 1) -> np.ndarray:
+        """h (S, T_i, n) float32, mask (S, T_i) bool, z (S * reps, T_o, n_z) or None, ``reps``
+        samples per sentence (sample k of sentence s is row s * reps + k, as repeat_interleave
+        orders them) -> x (S * reps, T_o, n_x)."""
+        if z is None and reps > 1:  # z = 0: the samples of a sentence are all the same
+            return np.repeat(self(h, mask, None), reps, axis=0)
+        cfg, n, nz = self.cfg, self.cfg.n, self.cfg.n_z
+        S, Ti, T = h.shape[0], h.shape[1], cfg.T_o
+        B, ng, ny = S * reps, 4 * n, self.W.shape[0]
+        f32 = np.float32
+        # per sentence: keys U_a h_i, one copy per sample (S, T_i, n, reps), and c-terms h_i -> [gates, y]
+        h2 = h.reshape(S * Ti, n)
+        Uh = np.repeat((h2 @ self.Ua_T).reshape(S, Ti, n, 1), reps, axis=3)
+        Rh = np.ascontiguousarray((h2 @ self.R_T).reshape(S, Ti, ng + ny).transpose(0, 2, 1))  # (S, 4n + ny, T_i)
+        neg = np.where(mask, f32(0), f32(-np.inf))[:, :, None]  # (S, T_i, 1)
+        # the product's right side per frame: [2 o' * C', z_t, z_{t+1}, 1] (n + 2 n_z + 1, B)
+        A = np.empty((T, n + 2 * nz + 1, B), f32)
+        A[:, n:] = 0
+        A[:, -1] = 1
+        y = np.empty((ny, B), f32)  # [query, gates less the c-part, x]: y_{t-1} at the start of frame t
+        y[:n + ng] = self.y_init[:, None]
+        if z is not None:
+            zt = z.transpose(1, 2, 0)  # (T, n_z, B)
+            A[:, n:n + nz] = zt
+            A[:-1, n + nz:n + 2 * nz] = zt[1:]
+            y[n:n + ng] += self.Zg0 @ zt[0]
+        xs = np.empty((T, ny - n - ng, B), f32)
+        C = np.zeros((n, B), f32)
+        act = np.empty((S, Ti, n, reps), f32)
+        ar = np.empty((S, ng + ny, reps), f32)
+        y3 = y.reshape(ny, S, reps)
+        query = y3[:n].transpose(1, 0, 2)[:, None]  # (S, 1, n, reps)
+        gates, gates3 = y[n:n + ng], y3[n:n + ng].transpose(1, 0, 2)
+        yy3 = y3.transpose(1, 0, 2)
+        o, f, i, cand = gates[:n], gates[n:2 * n], gates[2 * n:3 * n], gates[3 * n:]
+        one, half = f32(1.0), f32(0.5)
         for t in range(T):
-            np.add(Uh, (g @ self.Wa_T + self.ba)[:, None, :], out=act)
+            np.add(Uh, query, out=act)
             np.tanh(act, out=act)
-            beta = (act.reshape(B * Ti, n) @ self.va).reshape(B, Ti) + neg  # Eq. 8
+            beta = self.va @ act  # (S, T_i, reps), Eq. 8
+            beta += neg
             beta -= beta.max(axis=1, keepdims=True)
-            alpha = np.exp(beta)
+            alpha = np.exp(beta, out=beta)
             alpha /= alpha.sum(axis=1, keepdims=True)  # Eq. 9
-            c = np.einsum("bi,bin->bn", alpha, h)  # Eq. 10
-            if t == 0:
-                gates = c @ self.Mc_T + ZG[:, 0]
-            else:
-                gc[:, :n], gc[:, n:] = g, c
-                gates = gc @ self.W_gc + ZG[:, t]
-            s = np.tanh(gates[:, :3 * n] * np.float32(0.5))  # sigmoid(x) = (1 + tanh(x / 2)) / 2:
-            s += np.float32(1.0)  # one fast ufunc instead of exp and a division
-            s *= np.float32(0.5)  # o', f', i'
-            C = s[:, n:2 * n] * C + s[:, 2 * n:] * np.tanh(gates[:, 3 * n:])  # Eq. 15
-            oc_c[:, :n], oc_c[:, n:] = s[:, :n] * C, c
-            g = oc_c @ self.O_T + ZO[:, t]  # Eq. 16
-            gs[:, t] = g
-        return gs @ self.Wx_T + self.bx  # Eq. 17
+            np.matmul(Rh, alpha, out=ar)  # Eq. 10, through U_x' and U_g
+            gates3 += ar[:, :ng]  # Eqs. 11-14, halved for o', f', i'
+            np.tanh(gates, out=gates)
+            gates[:3 * n] += one  # 2 o', 2 f', 2 i'
+            cand *= i
+            C *= f
+            C += cand
+            C *= half  # Eq. 15
+            At = A[t]
+            np.multiply(o, C, out=At[:n])
+            np.matmul(self.W, At, out=y)  # Eq. 16, then from g_t: query, gates, x_t
+            yy3 += ar[:, ng:]
+            xs[t] = y[n + ng:]  # Eq. 17
+        return np.ascontiguousarray(xs.transpose(2, 0, 1))
 
 
 class FastEncoder:
-    """A NumPy twin of :class:`t2a_model.model.TextEncoder` (Eqs. 2-7), for the same reason:
-    a sentence is a handful of LSTM steps, and keeping the whole sampling path in NumPy
-    avoids handing the two cores back and forth between PyTorch's and NumPy's thread pools."""
+    """A NumPy twin of :class:`t2a_model.model.TextEncoder` (Eqs. 2-7): a sentence is a handful
+    of LSTM steps, run once per sentence however many samples are drawn, and keeping the whole
+    sampling path in NumPy avoids handing the two cores back and forth between PyTorch's and
+    NumPy's thread pools."""
 
     def __init__(self, E):
         sd = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in E.state_dict().items()}

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+import numpy as np
 import torch
 from torch import nn
 import torch.nn.functional as F
@@ -48,13 +49,15 @@ def sample_z(batch: int, cfg: T2AConfig, generator: torch.Generator | None = Non
     """
     eps = torch.randn(batch, cfg.T_o, cfg.n_z, generator=generator)
     rho = float(cfg.z_rho)
-    if rho:
-        z = torch.empty_like(eps)
-        z[:, 0] = eps[:, 0]
-        k = (1.0 - rho * rho) ** 0.5
+    if rho:  # the recursion in float32, as torch computes rho * z + k * eps, in NumPy for speed
+        e = eps.numpy()
+        z = np.empty_like(e)
+        z[:, 0] = e[:, 0]
+        r, k = np.float32(rho), np.float32((1.0 - rho * rho) ** 0.5)
         for t in range(1, cfg.T_o):
-            z[:, t] = rho * z[:, t - 1] + k * eps[:, t]
-        eps = z
+            np.multiply(z[:, t - 1], r, out=z[:, t])
+            z[:, t] += k * e[:, t]
+        eps = torch.from_numpy(z)
     return eps if device is None else eps.to(device)
 
 

@@ -25,10 +25,11 @@ from .model import sample_z
 from .pose import normalize_pose
 
 MAX_CHARS = 1000
-#: Up to this many sequences at once the NumPy encoder and decoder (t2a_model.fastgen) is faster than the
-#: eager PyTorch loop on a CPU (measured for one sample: generate() p50 3.0 ms against 7.9 ms); above it,
-#: matrix-matrix products dominate and PyTorch's are the faster ones.
-FAST_MAX_BATCH = 1
+#: Up to this many sequences (sentences x samples) at once, sampling on a CPU runs the NumPy encoder and
+#: decoder (t2a_model.fastgen); above it, the PyTorch modules. The NumPy path was the faster one at every
+#: size measured (1 thread, generate() median, machine shared): 1 sample 2.9 ms against 7.0 ms, 16 samples of
+#: one sentence 8.1 against 20.3 ms, 5 sentences x 8 samples 26.5 against 44.5 ms, 1024 samples 0.39 against 0.88 s.
+FAST_MAX_BATCH = 1024
 MODEL_NAMES = {"gan": "t2a_gan", "baseline": "t2a_baseline"}
 
 
@@ -109,17 +110,17 @@ class Text2Action:
         for i, (ei, _, _) in enumerate(encoded):
             e[i, :len(ei)] = ei
             mask[i, :len(ei)] = True
-        e_t = torch.from_numpy(e).to(self.device).repeat_interleave(num_samples, 0)
-        m_t = torch.from_numpy(mask).to(self.device).repeat_interleave(num_samples, 0)
         if self.kind == "baseline":
             z = None  # the likelihood baseline was trained, and is used, with z = 0
         else:
             gen = None if seed is None else torch.Generator().manual_seed(int(seed))
             z = sample_z(len(sentences) * num_samples, self.cfg, gen)
-        if self._fast is not None and len(e_t) <= FAST_MAX_BATCH:
-            fast_E, fast_G = self._fast
-            x = fast_G(fast_E(e_t.numpy()), m_t.numpy(), None if z is None else z.numpy())
+        if self._fast is not None and len(sentences) * num_samples <= FAST_MAX_BATCH:
+            fast_E, fast_G = self._fast  # the encoder once per sentence, its states shared by the samples
+            x = fast_G(fast_E(e), mask, None if z is None else z.numpy(), reps=num_samples)
         else:
+            e_t = torch.from_numpy(e).to(self.device).repeat_interleave(num_samples, 0)
+            m_t = torch.from_numpy(mask).to(self.device).repeat_interleave(num_samples, 0)
             x = self.G(self.E(e_t), m_t, None if z is None else z.to(self.device)).float().cpu().numpy()
         actions = normalize_pose(x).astype(np.float32)
         actions = actions.reshape(len(sentences), num_samples, self.cfg.T_o, self.cfg.n_x)
