@@ -172,6 +172,35 @@ def test_broad_phase_agrees_with_exhaustive_near_contact(rt, margin):
     assert [bool(col.colliding_pairs(q, margin=margin)) for q in qs] == fast
 
 
+def test_obb_meshes_give_the_loaded_meshes_answers(rt):
+    """The torso and pedestal meshes rebuilt as OBB hierarchies answer as the loaded OBBRSS
+    ones, on configurations met while retargeting (IK solutions, repair bisection points)."""
+    from baxter_sim.collision import SelfCollision
+
+    loaded = SelfCollision(rt.robot, rt.collision.margin, obb_meshes=False)
+    assert type(loaded.geom_model.geometryObjects[loaded.geom_model.getGeometryId("torso_0")].geometry).__name__ == "BVHModelOBBRSS"
+    assert type(rt.collision.geom_model.geometryObjects[rt.collision.geom_model.getGeometryId("torso_0")].geometry).__name__ == "BVHModelOBB"
+    seen = []
+    check = rt.collision.in_collision
+
+    def recording(q, margin=None):
+        seen.append((q.copy(), margin))
+        return check(q, margin)
+
+    rt.collision.in_collision = recording
+    try:
+        rng = np.random.default_rng(8)
+        for _ in range(6):
+            rt.retarget(random_sequence(rng, t=32))
+        rt.retarget(np.repeat(_crossed_arms_pose()[None], 4, axis=0))
+    finally:
+        del rt.collision.in_collision
+    seen += [(q, None) for q in _near_contact_configurations(rt, 20, seed=2)]
+    answers = [rt.collision.in_collision_exhaustive(q, m) for q, m in seen]
+    assert answers == [loaded.in_collision_exhaustive(q, m) for q, m in seen]
+    assert 0 < sum(answers) < len(answers)
+
+
 def test_broad_phase_agrees_with_exhaustive(rt):
     rng = np.random.default_rng(9)
     col = rt.collision

@@ -22,6 +22,7 @@ within the margin; both agree with the exhaustive test (``test_retarget.py``).
 
 from __future__ import annotations
 
+import coal
 import numpy as np
 import pinocchio as pin
 
@@ -50,15 +51,42 @@ def _local_bounding_sphere(geom) -> tuple[np.ndarray, float]:
     return (lo + hi) / 2.0, float(np.linalg.norm(hi - lo) / 2.0)
 
 
-class SelfCollision:
-    """Arm-arm and arm-body collision checks for configurations of Pinocchio's model."""
+def _as_obb_mesh(g):
+    """The same triangle mesh as ``g`` (a coal BVH model), in an OBB hierarchy.
 
-    def __init__(self, robot: Baxter, margin: float = DEFAULT_MARGIN):
+    Pinocchio loads meshes as OBBRSS hierarchies; for collision tests with a security
+    margin the OBB hierarchy of the same triangles gives the same answers (checked in
+    ``test_retarget.py``) in less time: Baxter's torso (9,159 triangles) and pedestal
+    meshes made the per-frame check ~35% slower as OBBRSS on retargeted dataset frames.
+    """
+    V = np.asarray(g.vertices(), dtype=float)
+    T = np.array([[t[0], t[1], t[2]] for t in (g.tri_indices(i) for i in range(g.num_tris))], dtype=np.int64)
+    mesh = coal.BVHModelOBB()
+    mesh.beginModel(len(T), len(V))
+    mesh.addVertices(V)
+    mesh.addTriangles(T)
+    mesh.endModel()
+    return mesh
+
+
+class SelfCollision:
+    """Arm-arm and arm-body collision checks for configurations of Pinocchio's model.
+
+    ``obb_meshes`` (default) replaces each OBBRSS mesh of the collision model (a copy;
+    the robot's stays as loaded) by the same triangles in an OBB hierarchy (see
+    :func:`_as_obb_mesh`).
+    """
+
+    def __init__(self, robot: Baxter, margin: float = DEFAULT_MARGIN, obb_meshes: bool = True):
         if robot.collision_model is None:
             raise ValueError("SelfCollision needs a Baxter loaded with its collision model")
         self.model = robot.model
         self.data = robot.model.createData()
         self.geom_model = robot.collision_model.copy()  # our own pairs; the shared model stays as loaded
+        if obb_meshes:
+            for o in self.geom_model.geometryObjects:
+                if isinstance(o.geometry, coal.BVHModelOBBRSS):
+                    o.geometry = _as_obb_mesh(o.geometry)
         self.margin = float(margin)
         m, gm = self.model, self.geom_model
         side_of_joint = {}

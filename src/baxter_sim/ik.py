@@ -52,9 +52,9 @@ class IKConfig:
     damping: float = 0.02  #: lambda of the damped least squares (m)
     posture_weight: float = 1e-3  #: w of the posture term (m^2 / rad^2)
     smooth_weight: float = 0.01  #: weight (m^2 / rad^2) pulling toward the warm-start seed (the previous frame)
-    max_iters: int = 10  #: iteration cap per warm-started frame
+    max_iters: int = 8  #: iteration cap per warm-started frame
     first_frame_iters: int = 40  #: iteration cap for a frame solved from the posture seed
-    step_tol: float = 3e-3  #: stop when the largest joint step is below this (rad)
+    step_tol: float = 5e-3  #: stop when the largest joint step is below this (rad)
     limit_margin: float = 1e-3  #: stay this far inside the URDF position limits (rad)
     max_step: float = 0.25  #: largest joint change of one iteration (rad)
 

@@ -117,16 +117,20 @@ class Retargeter:
         repaired, pairs = [], set()
         for k, b in enumerate(bones):
             q = self.ik.solve(b, seed)
+            # the next frame's warm start is this frame's IK solution, also when the frame
+            # is repaired below: it is near the next solution, a repaired frame is not
+            seed = q
             if self.collision is not None:
-                hit = self.collision.first_collision(self.ik.full_q(q))
-                if hit:
-                    pairs.update(hit)
+                fq = self.ik.full_q(q)
+                if self.collision.in_collision(fq):
+                    if not repaired or repaired[-1] != k - 1:  # name the pair once per run of frames
+                        pairs.update(self.collision.colliding_pairs(fq, first_only=True))
                     q = self._repair(safe, q)
                     repaired.append(k)
                 safe = q
             out[k] = q
-            seed = q
-        # "unrepaired_frames" stays empty: see _repair (kept in the info for its readers)
+        # "unrepaired_frames" stays empty: see _repair (kept in the info for its readers);
+        # "collision_pairs" names one pair at the first frame of each run of colliding frames
         info = {"repaired_frames": repaired, "unrepaired_frames": [], "collision_pairs": sorted(pairs)}
         return out, info
 
