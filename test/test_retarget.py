@@ -201,6 +201,29 @@ def test_obb_meshes_give_the_loaded_meshes_answers(rt):
     assert 0 < sum(answers) < len(answers)
 
 
+def test_bone_jacobians_equal_pinocchios_joint_jacobians(rt):
+    import pinocchio as pin
+
+    from baxter_sim.ik import _bone_jacobians
+
+    ik, m = rt.ik, rt.robot.model
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        q = ik.full_q(rng.uniform(rt.lower, rt.upper))
+        d = m.createData()
+        pin.computeJointJacobians(m, d, q)
+        P = np.array([d.oMi[j].translation for j in ik._point_ids])
+        cur, J = np.empty((2, 6)), np.empty((2, 6, 7))
+        _bone_jacobians(P, d.J, ik._cols, ik._support, cur, J)
+        for a, side in enumerate(("right", "left")):
+            s, e, w = ik.joint_ids[side]
+            lo, hi = ik._v_slices[a]
+            jac = {j: pin.getJointJacobian(m, d, j, pin.LOCAL_WORLD_ALIGNED)[:3, lo:hi] for j in (s, e, w)}
+            pos = {j: d.oMi[j].translation for j in (s, e, w)}
+            np.testing.assert_allclose(cur[a], np.concatenate([pos[e] - pos[s], pos[w] - pos[e]]), atol=1e-12)
+            np.testing.assert_allclose(J[a], np.vstack([jac[e] - jac[s], jac[w] - jac[e]]), atol=1e-12)
+
+
 def test_broad_phase_agrees_with_exhaustive(rt):
     rng = np.random.default_rng(9)
     col = rt.collision

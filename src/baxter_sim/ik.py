@@ -14,9 +14,12 @@ The task for one arm is a 6-vector residual (metres)::
 i.e. elbow and wrist position targets *relative to the robot's own shoulder*, with the
 human directions scaled to Baxter's upper-arm (0.371 m) and forearm (0.374 m) lengths.
 Each iteration runs Pinocchio's ``computeJointJacobians`` (forward kinematics and all
-joint Jacobians at once) and reads the point Jacobians with ``getJointJacobian`` in the
-``LOCAL_WORLD_ALIGNED`` frame; the step is damped least squares with a posture term
-and a smoothness term toward the warm start q_prev (the previous frame)::
+joint Jacobians at once); the point Jacobians are formed from its world-frame joint
+Jacobians ``data.J`` (columns (v, w) at the world origin: a point p moves with
+``v + w x p`` on the joints that support it, which is ``getJointJacobian(...,
+LOCAL_WORLD_ALIGNED)``, checked in ``test_retarget.py``). The step is damped least
+squares with a posture term and a smoothness term toward the warm start q_prev (the
+previous frame)::
 
     dq = (J^T J + (lambda^2 + w + w_s) I)^-1 (J^T r + w (q_posture - q) + w_s (q_prev - q))
 
@@ -28,15 +31,22 @@ the step is capped at ``max_step`` rad (trust region), and q is clamped to the U
 position limits (minus a small inner margin, rad). Both
 arms are independent 7-DOF chains and are solved as two 7x7 systems per iteration.
 Wrist joints w1 and w2 do not move the three points, so the posture term holds them.
+
+Speed: everything of an iteration but Pinocchio's kinematics runs in one function
+compiled with numba (:func:`_dls_step`; its machine code is cached on disk after the
+first compile, ~3 s). Written with NumPy, the ~100 small array operations of an
+iteration took ~60 us, mostly interpreter overhead; with the compiled step an iteration
+takes ~17 us, most of it the Pinocchio calls (same results to 1e-11 rad, measured on
+dataset clips, 2-core CPU).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import pinocchio as pin
-from scipy.linalg.lapack import dposv as posv
 
 from .robot import ARMS, ARM_JOINTS, Baxter, arm_joint_names
 
@@ -45,6 +55,115 @@ from .robot import ARMS, ARM_JOINTS, Baxter, arm_joint_names
 #: Mirrored between arms (s0, e0, w0, w2 change sign).
 POSTURE_RIGHT = np.array([0.0, -0.4, 0.0, 1.2, 0.0, 0.6, 0.0])
 POSTURE_LEFT = POSTURE_RIGHT * np.array([-1, 1, -1, 1, -1, 1, -1])
+
+
+@numba.njit(cache=True)
+def _bone_jacobians(P, Jw, cols, support, cur, J):
+    """Bone vectors and their Jacobians from point positions and world joint Jacobians.
+
+    ``P`` (6, 3): origins of s1, e1, w1 of the right then the left arm (m); ``Jw`` (6, nv):
+    Pinocchio's ``data.J`` after ``computeJointJacobians`` (rows v then w, at the world
+    origin); ``cols`` (2, 7) each arm's v indices; ``support`` (2, 3, 7) 1 where the joint
+    moves the point. Writes ``cur`` (2, 6) = [e1 - s1, w1 - e1] and ``J`` (2, 6, 7).
+    """
+    Jp = np.empty((3, 3, 7))
+    for a in range(2):
+        for i in range(3):
+            px, py, pz = P[3 * a + i, 0], P[3 * a + i, 1], P[3 * a + i, 2]
+            for k in range(7):
+                c = cols[a, k]
+                s = support[a, i, k]
+                wx, wy, wz = Jw[3, c], Jw[4, c], Jw[5, c]
+                Jp[i, 0, k] = s * (Jw[0, c] + wy * pz - wz * py)
+                Jp[i, 1, k] = s * (Jw[1, c] + wz * px - wx * pz)
+                Jp[i, 2, k] = s * (Jw[2, c] + wx * py - wy * px)
+        for x in range(3):
+            cur[a, x] = P[3 * a + 1, x] - P[3 * a, x]
+            cur[a, 3 + x] = P[3 * a + 2, x] - P[3 * a + 1, x]
+            for k in range(7):
+                J[a, x, k] = Jp[1, x, k] - Jp[0, x, k]
+                J[a, 3 + x, k] = Jp[2, x, k] - Jp[1, x, k]
+
+
+@numba.njit(cache=True)
+def _solve_spd7(A, b, x):
+    """x = A^-1 b for a symmetric positive definite 7x7 A (Cholesky; A is overwritten by L)."""
+    for i in range(7):
+        for j in range(i + 1):
+            s = A[i, j]
+            for k in range(j):
+                s -= A[i, k] * A[j, k]
+            A[i, j] = np.sqrt(s) if i == j else s / A[j, j]
+    for i in range(7):  # L y = b
+        s = b[i]
+        for k in range(i):
+            s -= A[i, k] * x[k]
+        x[i] = s / A[i, i]
+    for i in range(6, -1, -1):  # L^T x = y
+        s = x[i]
+        for k in range(i + 1, 7):
+            s -= A[k, i] * x[k]
+        x[i] = s / A[i, i]
+
+
+@numba.njit(cache=True)
+def _dls_step(P, Jw, cols, support, targets, qa, pull, w, lam, lower, upper, max_step, freeze, cur, J):
+    """One damped least-squares step of both arms (see the module docstring), in place on
+    ``qa`` (2, 7); returns the largest joint change (rad)."""
+    _bone_jacobians(P, Jw, cols, support, cur, J)
+    dq = np.empty((2, 7))
+    JtJ = np.empty((7, 7))
+    A = np.empty((7, 7))
+    g = np.empty(7)
+    gf = np.empty(7)
+    free = np.empty(7)
+    d = np.empty(7)
+    for a in range(2):
+        for i in range(7):
+            s = pull[a, i] - w * qa[a, i]
+            for x in range(6):
+                s += J[a, x, i] * (targets[a, x] - cur[a, x])
+            g[i] = s
+            for j in range(i + 1):
+                s = 0.0
+                for x in range(6):
+                    s += J[a, x, i] * J[a, x, j]
+                JtJ[i, j] = s
+                JtJ[j, i] = s
+        for i in range(7):
+            for j in range(7):
+                A[i, j] = JtJ[i, j]
+            A[i, i] += lam
+        _solve_spd7(A, g, d)
+        # Active set: a joint at a limit that the step pushes further out is frozen
+        # (its row and column cleared, a large diagonal) and the step re-solved without
+        # it, so the other joints compensate.
+        nb = 0
+        for i in range(7):
+            if (qa[a, i] <= lower[a, i] + 1e-9 and d[i] < 0) or (qa[a, i] >= upper[a, i] - 1e-9 and d[i] > 0):
+                free[i] = 0.0
+                nb += 1
+            else:
+                free[i] = 1.0
+        if nb:
+            for i in range(7):
+                for j in range(7):
+                    A[i, j] = JtJ[i, j] * free[i] * free[j]
+                A[i, i] += lam + freeze * (1.0 - free[i])
+                gf[i] = g[i] * free[i]
+            _solve_spd7(A, gf, d)
+        for i in range(7):
+            dq[a, i] = d[i]
+    big = np.abs(dq).max()
+    if big > max_step:  # trust region: keeps the Gauss-Newton step in its valid range
+        dq *= max_step / big
+    step = 0.0
+    for a in range(2):
+        for k in range(7):
+            v = min(max(qa[a, k] + dq[a, k], lower[a, k]), upper[a, k])
+            step = max(step, abs(v - qa[a, k]))
+            qa[a, k] = v
+    return step
 
 
 @dataclass
@@ -95,8 +214,17 @@ class BoneIK:
         self._q_right = slice(robot.q_index("right_s0"), robot.q_index("right_s0") + 7)
         self._q_left = slice(robot.q_index("left_s0"), robot.q_index("left_s0") + 7)
         self._point_ids = self.joint_ids["right"] + self.joint_ids["left"]
-        self._freeze_eye = np.eye(7) * 1e6
+        #: v indices (2 arms, 7) and support masks (2 arms, 3 points, 7) for _dls_step
+        self._cols = np.array([np.arange(lo, hi) for lo, hi in self._v_slices], dtype=np.int64)
+        self._support = np.zeros((2, 3, 7))
+        for a, side in enumerate(ARMS):
+            for i, jid in enumerate(self.joint_ids[side]):
+                for k, name in enumerate(arm_joint_names(side)):
+                    self._support[a, i, k] = float(m.getJointId(name) in m.supports[jid])
         self.iterations = 0  #: iterations used by the last :meth:`solve`
+        # compile (first use on this machine, ~3 s) or load the cached machine code (~0.2 s) now,
+        # not at the first request
+        self.solve(self.link_directions(self.posture), self.posture)
 
     # -- forward quantities ------------------------------------------------------------
     def full_q(self, arm_q: np.ndarray) -> np.ndarray:
@@ -138,55 +266,26 @@ class BoneIK:
         q = self._q.copy()
         ws = cfg.smooth_weight if seed is not None else 0.0
         lam = cfg.damping**2 + cfg.posture_weight + ws
-        eye = np.eye(7) * lam
-        posture = self.posture.reshape(2, 7)
-        prev = qa.reshape(2, 7).copy()
         lower, upper = self.lower.reshape(2, 7), self.upper.reshape(2, 7)
-        qa = qa.reshape(2, 7)
-        jids = self._point_ids
+        qa = qa.reshape(2, 7).copy()
+        # posture and smoothness gradient: wp (posture - q) + ws (prev - q) = pull - (wp + ws) q
+        pull = cfg.posture_weight * self.posture.reshape(2, 7) + ws * qa
+        w = cfg.posture_weight + ws
+        P = np.empty((6, 3))
+        cur = np.empty((2, 6))
         J = np.empty((2, 6, 7))
-        r = np.empty((2, 6))
-        LWA = pin.LOCAL_WORLD_ALIGNED
-        getJ = pin.getJointJacobian
+        jids, cols, support = self._point_ids, self._cols, self._support
+        qr, ql = self._q_right, self._q_left
         n = 0
         for n in range(1, iters + 1):
-            q[self._q_right] = qa[0]
-            q[self._q_left] = qa[1]
+            q[qr] = qa[0]
+            q[ql] = qa[1]
             pin.computeJointJacobians(m, d, q)
             oMi = d.oMi
-            for a in (0, 1):
-                js, je, jw = jids[3 * a: 3 * a + 3]
-                lo, hi = self._v_slices[a]
-                ps, pe, pw = oMi[js].translation, oMi[je].translation, oMi[jw].translation
-                Js = getJ(m, d, js, LWA)[:3, lo:hi]
-                Je = getJ(m, d, je, LWA)[:3, lo:hi]
-                Jw = getJ(m, d, jw, LWA)[:3, lo:hi]
-                r[a, :3] = pe - ps
-                r[a, 3:] = pw - pe
-                J[a, :3] = Je - Js
-                J[a, 3:] = Jw - Je
-            r = targets - r
-            Jt = J.transpose(0, 2, 1)
-            g = (Jt @ r[..., None])[..., 0] + cfg.posture_weight * (posture - qa) + ws * (prev - qa)
-            H = Jt @ J + eye
-            dq = np.empty((2, 7))  # H is SPD: Cholesky solves (LAPACK dposv), one per arm
-            dq[0], dq[1] = posv(H[0], g[0])[1], posv(H[1], g[1])[1]
-            # Active set: a joint at a limit that the step pushes further out is frozen
-            # and the step re-solved without it, so the other joints compensate.
-            blocked = ((qa <= lower + 1e-9) & (dq < 0)) | ((qa >= upper - 1e-9) & (dq > 0))
-            if blocked.any():
-                free = 1.0 - blocked
-                Jf = J * free[:, None, :]
-                Jft = Jf.transpose(0, 2, 1)
-                Hf = Jft @ Jf + eye + self._freeze_eye * blocked[:, None, :]
-                gf = g * free
-                dq[0], dq[1] = posv(Hf[0], gf[0])[1], posv(Hf[1], gf[1])[1]
-            big = np.abs(dq).max()
-            if big > cfg.max_step:  # trust region: keeps the Gauss-Newton step in its valid range
-                dq *= cfg.max_step / big
-            q_new = np.minimum(np.maximum(qa + dq, lower), upper)
-            step = np.abs(q_new - qa).max()
-            qa = q_new
+            for i, j in enumerate(jids):
+                P[i] = oMi[j].translation
+            step = _dls_step(P, d.J, cols, support, targets, qa, pull, w, lam, lower, upper,
+                             cfg.max_step, 1e6, cur, J)
             if step < cfg.step_tol:
                 break
         qa = qa.reshape(14)
