@@ -9,7 +9,8 @@ Per clip (no start configuration: the trajectory begins at the clip's first fram
   the URDF velocity limit x safety factor and the acceleration limit (relative
   tolerance 1e-6). A trajectory counts once if it exceeds any of them.
 * self-collision after repair: every knot checked by coal on *every* pair (no broad
-  phase), i.e. independently of the retargeter's own fast check.
+  phase) with the meshes as Pinocchio loads them, i.e. independently of the
+  retargeter's own fast check.
 * agreement: cosine between each human bone direction and the robot's link direction
   (s1->e1 upper arm, e1->w1 forearm), per frame and arm, averaged.
 * slow-down factor: trajectory duration / nominal duration (3.1 s at 10 frames/s).
@@ -26,6 +27,7 @@ import time
 
 import numpy as np
 
+from baxter_sim.collision import SelfCollision
 from baxter_sim.retarget import Retargeter, human_bones
 from baxter_sim.timescale import hermite_sample, segment_peaks
 from t2a_model.data import load_dataset
@@ -45,7 +47,8 @@ def main(argv=None) -> int:
     if a.limit:
         clips = clips[: a.limit]
     rt = Retargeter()
-    col = rt.collision
+    # the independent check: coal on every pair, on the meshes as Pinocchio loads them (OBBRSS)
+    col = SelfCollision(rt.robot, rt.collision.margin, obb_meshes=False)
     exceeded = {"position": 0, "velocity": 0, "acceleration": 0, "any": 0}
     frames = colliding = repaired = unrepaired = 0
     cos_up, cos_fore, slow, ms = [], [], [], []
