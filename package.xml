@@ -29,7 +29,6 @@
   <exec_depend>python3-pybullet-pip</exec_depend>
   <exec_depend>python3-torch-pip</exec_depend>
   <exec_depend>python3-safetensors-pip</exec_depend>
-  <exec_depend>python3-toppra-pip</exec_depend>
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>pinocchio</exec_depend>
   <exec_depend>example-robot-data</exec_depend>

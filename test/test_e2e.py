@@ -81,7 +81,11 @@ class Probe:
         self.trajectories: list[tuple[float, JointTrajectory]] = []
         reliable = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.pub = node.create_publisher(String, "/t2a/sentence", reliable)
-        node.create_subscription(DiagnosticStatus, "/t2a/status", self._on_status, STATUS_QOS)
+        # a deep reader queue: the flood test counts statuses, and a KEEP_LAST reader that
+        # falls behind replaces the oldest (the suite's own readers need no such depth)
+        status_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000, reliability=STATUS_QOS.reliability,
+                                durability=STATUS_QOS.durability)
+        node.create_subscription(DiagnosticStatus, "/t2a/status", self._on_status, status_qos)
         node.create_subscription(JointState, "/baxter/joint_states", self._on_state,
                                  QoSProfile(depth=200, reliability=ReliabilityPolicy.BEST_EFFORT))
         node.create_subscription(JointTrajectory, "/baxter/joint_trajectory", self._on_traj, reliable)
@@ -344,13 +348,15 @@ def test_say_exits_0_when_done_and_nonzero_when_rejected(suite):
 
 
 def test_flood_of_200_sentences_newest_wins_bounded_memory_flat(suite):
-    lang = suite.procs["language"]
+    lang, bridge = suite.procs["language"], suite.procs["bridge"]
     rss0 = rss_kb(lang.pid)
+    logs0 = len(lang.output()), len(bridge.output())
     sentences = [f"a man waves his hand {i}" for i in range(200)]
     t0 = time.monotonic()
     for i, s in enumerate(sentences):
         suite.pub.publish(String(data=s))
-        suite.node.executor_.spin_once(timeout_sec=0)
+        for _ in range(5):  # take what has arrived (one callback per call)
+            suite.node.executor_.spin_once(timeout_sec=0)
         lag = t0 + (i + 1) / 200 - time.monotonic()
         if lag > 0:
             time.sleep(lag)
@@ -369,7 +375,10 @@ def test_flood_of_200_sentences_newest_wins_bounded_memory_flat(suite):
     # at most one trajectory per generated action, each executed once, quiet soon after
     ids = [e[2].get("trajectory") for e in executing]
     assert len(ids) == len(set(ids)), f"a trajectory executed twice: {ids}"
-    assert 1 <= len(executing) <= len(generated), f"{len(executing)} trajectories for {len(generated)} actions"
+    # counted in the nodes' own logs (every status is logged), which lose nothing under the flood
+    n_generated = lang.output()[logs0[0]:].count("[generated]")
+    n_executed = bridge.output()[logs0[1]:].count("[executing]")
+    assert 1 <= n_executed <= n_generated, f"{n_executed} trajectories for {n_generated} actions"
     assert len(generated) + len(superseded) <= 200
     assert t_quiet - t_end < 10.0, f"the suite was still busy {t_quiet - t_end:.1f} s after the flood"
     # still responsive
@@ -378,7 +387,7 @@ def test_flood_of_200_sentences_newest_wins_bounded_memory_flat(suite):
     assert lang.alive()
     growth_mb = (rss_kb(lang.pid) - rss0) / 1024
     assert growth_mb < 40, f"language node RSS grew {growth_mb:.1f} MB over the flood"
-    print(f"flood: {len(generated)} generated, {len(superseded)} superseded, {len(executing)} executed, "
+    print(f"flood: {n_generated} generated, {len(superseded)} superseded, {n_executed} executed, "
           f"quiet {t_quiet - t_end:.1f} s after, RSS {rss0 / 1024:.0f} -> {rss_kb(lang.pid) / 1024:.0f} MB")
 
 

@@ -13,7 +13,9 @@ at the ends or at the vertex). Scaling all segment durations by ``f`` divides PC
 velocities by ``f`` and accelerations by ``f**2`` (the slopes are homogeneous), which
 gives the guarantee at the end of :func:`scale_segments`.
 
-Scaling only ever slows down: durations start at the nominal frame time and grow.
+Scaling only ever slows down: durations start at the nominal frame time and grow. That
+is why this is not a time-optimal parametrisation (toppra's): those run each segment as
+fast as the limits allow, faster than the paper's 10 frames/s wherever the motion is slow.
 """
 
 from __future__ import annotations
