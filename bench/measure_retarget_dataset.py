@@ -10,7 +10,9 @@ Per clip (no start configuration: the trajectory begins at the clip's first fram
   tolerance 1e-6). A trajectory counts once if it exceeds any of them.
 * self-collision after repair: every knot checked by coal on *every* pair (no broad
   phase) with the meshes as Pinocchio loads them, i.e. independently of the
-  retargeter's own fast check.
+  retargeter's own fast check; and the executed path (the Hermite curve, 10 points per
+  segment) and a blend into each clip from the previous clip's last frame, checked for
+  contact (margin 0) with the same meshes.
 * agreement: cosine between each human bone direction and the robot's link direction
   (s1->e1 upper arm, e1->w1 forearm), per frame and arm, averaged.
 * slow-down factor: trajectory duration / nominal duration (3.1 s at 10 frames/s).
@@ -28,7 +30,7 @@ import time
 import numpy as np
 
 from baxter_sim.collision import SelfCollision
-from baxter_sim.retarget import Retargeter, human_bones
+from baxter_sim.retarget import RetargetConfig, Retargeter, human_bones
 from baxter_sim.timescale import hermite_sample, segment_peaks
 from t2a_model.data import load_dataset
 
@@ -40,17 +42,25 @@ def main(argv=None) -> int:
     ap.add_argument("--data", default=os.environ.get("T2A_DATA"), help="dataset folder (default $T2A_DATA)")
     ap.add_argument("--limit", type=int, default=0, help="only the first N clips (0: all)")
     ap.add_argument("--json", help="write the figures to this file")
+    ap.add_argument("--path-resolution", type=float, default=None,
+                    help="RetargetConfig.path_resolution, rad (default: the retargeter's; a large value "
+                         "checks the frames only, not the paths between them)")
     a = ap.parse_args(argv)
     if not a.data:
         ap.error("give --data or set T2A_DATA")
     clips = load_dataset(a.data).clips
     if a.limit:
         clips = clips[: a.limit]
-    rt = Retargeter()
+    cfg = RetargetConfig()
+    if a.path_resolution is not None:
+        cfg.path_resolution = a.path_resolution
+    rt = Retargeter(config=cfg)
     # the independent check: coal on every pair, on the meshes as Pinocchio loads them (OBBRSS)
     col = SelfCollision(rt.robot, rt.collision.margin, obb_meshes=False)
     exceeded = {"position": 0, "velocity": 0, "acceleration": 0, "any": 0}
     frames = colliding = repaired = unrepaired = 0
+    path_contact_samples = path_contact_traj = path_samples = blend_contact = 0
+    prev_end, routes = None, {}
     cos_up, cos_fore, slow, ms = [], [], [], []
     t_all = time.perf_counter()
     for c in clips:
@@ -75,6 +85,21 @@ def main(argv=None) -> int:
             cs = (rt.ik.link_directions(q[k]) * bones[k]).sum(-1)
             cos_up.extend(cs[:, 0])
             cos_fore.extend(cs[:, 1])
+        # the executed path: the Hermite curve between the knots, and a blend from the previous
+        # clip's last frame (a robot going on from one action to the next), checked for
+        # contact (margin 0) at 10 points per segment
+        _, qd, _, _ = hermite_sample(t, q, v, per_segment=10)
+        hits = sum(col.in_collision(rt.ik.full_q(x), margin=0.0) for x in qd)
+        path_contact_samples += hits
+        path_contact_traj += hits > 0
+        path_samples += len(qd)
+        if prev_end is not None:
+            tb = rt.retarget(c.action, start=prev_end)
+            off = tb.info["frame_offset"]
+            routes[tb.info["blend_route"]] = routes.get(tb.info["blend_route"], 0) + 1
+            _, qb, _, _ = hermite_sample(tb.times[: off + 1], tb.positions[: off + 1], tb.velocities[: off + 1], per_segment=10)
+            blend_contact += any(col.in_collision(rt.ik.full_q(x), margin=0.0) for x in qb)
+        prev_end = q[-1]
         repaired += len(tr.info["repaired_frames"])
         unrepaired += len(tr.info["unrepaired_frames"])
         slow.append(tr.info["slowdown"])
@@ -88,6 +113,12 @@ def main(argv=None) -> int:
         "frames_repaired": repaired,
         "frames_unrepaired_reported": unrepaired,
         "frames_in_collision_after_repair": int(colliding),
+        "path_samples_in_contact": int(path_contact_samples),
+        "path_samples": int(path_samples),
+        "trajectories_with_path_contact": int(path_contact_traj),
+        "blends_from_previous_clip": sum(routes.values()),
+        "blend_routes": routes,
+        "blends_with_contact": int(blend_contact),
         "mean_cosine_upper_arm": float(np.mean(cos_up)),
         "mean_cosine_forearm": float(np.mean(cos_fore)),
         "frac_cosine_below_0.9_upper_arm": float(np.mean(np.array(cos_up) < 0.9)),
@@ -106,6 +137,10 @@ def main(argv=None) -> int:
          "{position} / {velocity} / {acceleration} / {any}".format(**exceeded)),
         ("frames repaired (collision) / reported unrepaired", f"{repaired} / {unrepaired}"),
         ("frames in self-collision after repair (coal, all pairs)", str(res["frames_in_collision_after_repair"])),
+        ("executed path: samples in contact / samples (trajectories)",
+         f"{res['path_samples_in_contact']} / {res['path_samples']} ({res['trajectories_with_path_contact']})"),
+        ("blends from the previous clip's end: routes / with contact",
+         f"{res['blend_routes']} / {res['blends_with_contact']}"),
         ("mean cosine upper arm / forearm", f"{res['mean_cosine_upper_arm']:.3f} / {res['mean_cosine_forearm']:.3f}"),
         ("share of frames with cosine < 0.9 upper / fore",
          f"{res['frac_cosine_below_0.9_upper_arm']:.3f} / {res['frac_cosine_below_0.9_forearm']:.3f}"),

@@ -160,6 +160,60 @@ def _near_contact_configurations(rt, n: int, seed: int, margin=None) -> list[np.
     return out
 
 
+def _path_points(rt, a, b, resolution):
+    n = max(1, int(np.ceil(np.abs(b - a).max() / resolution)))
+    return [a + (i / n) * (b - a) for i in range(1, n + 1)]
+
+
+def test_paths_between_frames_are_collision_free(rt, real_data):
+    """Knots and the straight paths between consecutive frames, checked at half the
+    retargeter's own resolution (so at points it did not check), by coal on every pair."""
+    from t2a_model.data import load_dataset
+
+    clips = load_dataset(real_data).clips
+    rng = np.random.default_rng(21)
+    col, res = rt.collision, rt.config.path_resolution / 2
+    checked = repaired = 0
+    for i in rng.choice(len(clips), 12, replace=False):
+        traj = rt.retarget(clips[i].action)
+        repaired += len(traj.info["repaired_frames"])
+        q = traj.positions
+        assert not col.in_collision_exhaustive(rt.ik.full_q(q[0]))
+        for k in range(1, len(q)):
+            for x in _path_points(rt, q[k - 1], q[k], res):
+                checked += 1
+                assert not col.in_collision_exhaustive(rt.ik.full_q(x)), f"clip {i}, between frames {k - 1} and {k}"
+    assert repaired > 0 and checked > 12 * 31
+
+
+def test_blend_goes_through_the_rest_posture_when_the_straight_path_collides(rt):
+    """A start on one side of the body and a first frame whose straight path from it
+    crosses the body or the other arm: the blend leaves the straight path."""
+    rng = np.random.default_rng(3)
+    col = rt.collision
+    poses = random_sequence(rng, t=8)
+    first = rt.solve_frames(poses)[0][0]
+    for _ in range(2000):
+        start = rng.uniform(rt.lower, rt.upper)
+        if col.in_collision(rt.ik.full_q(start)):
+            continue
+        crosses = any(col.in_collision(rt.ik.full_q(x)) for x in _path_points(rt, start, first, rt.config.path_resolution))
+        via_rest = [x for a, b in ((start, rt.rest_posture), (rt.rest_posture, first))
+                    for x in _path_points(rt, a, b, rt.config.path_resolution)]
+        if crosses and not any(col.in_collision(rt.ik.full_q(x)) for x in via_rest):
+            break
+    else:
+        pytest.fail("no start found whose straight blend collides")
+    traj = rt.retarget(poses, start=start)
+    assert traj.info["blend_route"] == "via rest posture"
+    off = traj.info["frame_offset"]
+    blend = traj.positions[: off + 1]
+    assert np.abs(blend - rt.rest_posture).max(axis=1).min() < 1e-9, "the blend passes through the rest posture"
+    assert_within_limits(rt, traj)
+    direct = rt.retarget(poses, start=rt.rest_posture)
+    assert direct.info["blend_route"] == "direct"
+
+
 @pytest.mark.parametrize("margin", [None, 0.02], ids=["checker margin", "repair margin"])
 def test_broad_phase_agrees_with_exhaustive_near_contact(rt, margin):
     col = rt.collision

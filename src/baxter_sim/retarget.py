@@ -15,10 +15,12 @@
    commanded: the head direction in the data is a tilt, not a pan).
 2. **IK per frame** (:mod:`baxter_sim.ik`): damped least squares on elbow and wrist
    targets relative to the robot's shoulder, posture term, URDF limits, warm start.
-3. **Self-collision** (:mod:`baxter_sim.collision`): a frame whose solution brings an
-   arm within the margin of the other arm or the body is repaired by moving it back
-   toward the previous collision-free frame, as little as needed (bisection on the
-   straight joint-space line). The previous frame is collision-free by construction,
+3. **Self-collision** (:mod:`baxter_sim.collision`): a frame whose solution, or the
+   straight joint-space path to it from the previous frame (checked at points
+   ``path_resolution`` apart), brings an arm within the margin of the other arm or the
+   body is repaired by moving it back along that path toward the previous frame, as
+   little as needed (bisection, before the path's first colliding point). A start blend
+   whose straight path collides goes through the rest posture instead. The previous frame is collision-free by construction,
    so a repair cannot fail (``info["unrepaired_frames"]`` is always empty).
 4. **Time scaling** (:mod:`baxter_sim.timescale`): the nominal timing is 10 frames/s;
    segments are stretched (never shortened) until no joint exceeds its URDF velocity
@@ -56,6 +58,9 @@ class RetargetConfig:
     collision_margin: float = DEFAULT_MARGIN  #: m, what counts as a collision
     repair_margin: float = 2 * DEFAULT_MARGIN  #: m, clearance a repaired frame gets
     repair_bisections: int = 5  #: steps of the collision repair line search
+    #: rad: the straight joint-space path between consecutive frames, and the blend from a
+    #: start, are checked at points at most this far apart (largest joint change)
+    path_resolution: float = 0.05
     check_collisions: bool = True
     ik: IKConfig = field(default_factory=IKConfig)
 
@@ -121,11 +126,13 @@ class Retargeter:
             # is repaired below: it is near the next solution, a repaired frame is not
             seed = q
             if self.collision is not None:
-                fq = self.ik.full_q(q)
-                if self.collision.in_collision(fq):
+                # frame 0: the frame itself; later frames: the straight path from the last
+                # collision-free frame to this one, which ends at this frame
+                hit = self._first_hit(safe, q) if k else (1.0 if self.collision.in_collision(self.ik.full_q(q)) else None)
+                if hit is not None:
                     if not repaired or repaired[-1] != k - 1:  # name the pair once per run of frames
-                        pairs.update(self.collision.colliding_pairs(fq, first_only=True))
-                    q = self._repair(safe, q)
+                        pairs.update(self.collision.colliding_pairs(self.ik.full_q(safe + hit * (q - safe)), first_only=True))
+                    q = self._repair(safe, q, hit)
                     repaired.append(k)
                 safe = q
             out[k] = q
@@ -134,16 +141,28 @@ class Retargeter:
         info = {"repaired_frames": repaired, "unrepaired_frames": [], "collision_pairs": sorted(pairs)}
         return out, info
 
-    def _repair(self, safe: np.ndarray, bad: np.ndarray) -> np.ndarray:
-        """The point nearest ``bad`` on the segment safe -> bad that is collision-free.
+    def _first_hit(self, a: np.ndarray, b: np.ndarray) -> float | None:
+        """The fraction s in (0, 1] of the first colliding point of the straight path a -> b
+        (points at most ``path_resolution`` rad apart, ``a`` itself excluded, ``b``
+        included), or None when none collides."""
+        n = max(1, int(np.ceil(np.abs(b - a).max() / self.config.path_resolution)))
+        for i in range(1, n + 1):
+            if self.collision.in_collision(self.ik.full_q(a + (i / n) * (b - a))):
+                return i / n
+        return None
+
+    def _repair(self, safe: np.ndarray, bad: np.ndarray, hit: float = 1.0) -> np.ndarray:
+        """The point nearest ``bad`` on the segment safe -> bad before its first colliding
+        point ``hit`` (a fraction of the way) that is collision-free.
 
         ``safe`` is collision-free by construction: the rest posture (checked in
         ``__init__``), a frame that passed the check, or a repaired frame, which passed it
         with the larger repair margin (a pair within the checker's margin is within the
-        repair margin too). So the repair cannot fail; at worst it returns ``safe``.
+        repair margin too). The path from ``safe`` up to ``hit`` passed the check. So the
+        repair cannot fail; at worst it returns ``safe``.
         """
         col = self.collision
-        lo, hi = 0.0, 1.0  # lo is free, hi collides
+        lo, hi = 0.0, hit  # lo is free, hi collides
         for _ in range(self.config.repair_bisections):
             mid = 0.5 * (lo + hi)
             if col.in_collision(self.ik.full_q(safe + mid * (bad - safe)), margin=self.config.repair_margin):
@@ -151,6 +170,25 @@ class Retargeter:
             else:
                 lo = mid
         return safe + lo * (bad - safe)
+
+    def _blend(self, start: np.ndarray, first: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+        """Rest-to-rest move(s) from ``start`` to the first frame: straight, or when that path
+        collides, through the rest posture (both legs checked); (times, positions,
+        velocities, route) with route "direct", "via rest posture" or "direct, in collision"."""
+        cfg = self.config
+
+        def move(a, b):
+            return rest_to_rest(a, b, self.max_velocity, self.max_acceleration, sample_dt=cfg.frame_dt)
+
+        if self.collision is None or self._first_hit(start, first) is None:
+            return (*move(start, first), "direct")
+        rest = self.rest_posture
+        if self._first_hit(start, rest) is None and self._first_hit(rest, first) is None:
+            t1, q1, v1 = move(start, rest)
+            t2, q2, v2 = move(rest, first)
+            return (np.concatenate([t1[:-1], t1[-1] + t2]), np.concatenate([q1[:-1], q2]),
+                    np.concatenate([v1[:-1], v2]), "via rest posture")
+        return (*move(start, first), "direct, in collision")
 
     def start_vector(self, start) -> np.ndarray:
         """A start configuration as (14,) rad in :attr:`joint_names` order.
@@ -177,8 +215,10 @@ class Retargeter:
         ``start``: the robot's current arm configuration (see :meth:`start_vector`),
         assumed at rest; the trajectory then begins there and blends into frame 0.
         ``traj.info`` holds ``slowdown`` (duration / nominal duration of the frames),
-        ``blend_duration`` (s), ``repaired_frames``, ``unrepaired_frames``,
-        ``collision_pairs`` and ``start_clamped`` (rad moved to bring start into limits).
+        ``blend_duration`` (s), ``blend_route`` (with a start: "direct", "via rest
+        posture" when the straight blend collides, or "direct, in collision" when both
+        routes do), ``repaired_frames``, ``unrepaired_frames``, ``collision_pairs`` and
+        ``start_clamped`` (rad moved to bring start into limits).
         """
         poses = validate_poses(poses)
         cfg = self.config
@@ -191,12 +231,13 @@ class Retargeter:
         info["uniform_factor"] = scale_info["uniform_factor"]
         info["frame_offset"] = 0  # index of pose frame 0 in the trajectory's points
         info["blend_duration"] = 0.0
+        info["blend_route"] = "none"
         info["start_clamped"] = 0.0
         if start is not None:
             s = self.start_vector(start)
             sc = np.clip(s, self.lower, self.upper)
             info["start_clamped"] = float(np.abs(sc - s).max())
-            bt, bq, bv = rest_to_rest(sc, q[0], self.max_velocity, self.max_acceleration, sample_dt=cfg.frame_dt)
+            bt, bq, bv, info["blend_route"] = self._blend(sc, q[0])
             info["blend_duration"] = float(bt[-1])
             info["frame_offset"] = len(bt) - 1
             times = np.concatenate([bt[:-1], bt[-1] + times])

@@ -16,6 +16,7 @@ from __future__ import annotations
 import sys
 import time
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
 from sensor_msgs.msg import JointState
@@ -76,13 +77,18 @@ class RetargetNode(Node):
         self.pub.publish(trajectory_to_msg(traj))
         info = traj.info
         note = "" if start is not None else " (no joint state yet: starts at the first frame)"
+        if info["blend_route"] == "via rest posture":
+            note += " (blend through the rest posture: the straight path from the start collides)"
+        elif info["blend_route"] == "direct, in collision":
+            note += " (WARNING: the blend from the current pose passes within the collision margin)"
         self.status.report(
             "retargeted",
             f"{len(poses)} frames -> {len(traj)} points, {traj.duration:.2f} s "
             f"(slow-down x{info['slowdown']:.2f}) in {ms:.1f} ms{note}",
+            level=DiagnosticStatus.WARN if info["blend_route"] == "direct, in collision" else None,
             frames=len(poses), points=len(traj), duration_s=f"{traj.duration:.3f}",
             slowdown=f"{info['slowdown']:.3f}", repaired_frames=len(info["repaired_frames"]),
-            unrepaired_frames=len(info["unrepaired_frames"]),
+            unrepaired_frames=len(info["unrepaired_frames"]), blend_route=info["blend_route"],
         )
 
 
