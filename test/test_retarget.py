@@ -186,32 +186,41 @@ def test_paths_between_frames_are_collision_free(rt, real_data):
     assert repaired > 0 and checked > 12 * 31
 
 
-def test_blend_goes_through_the_rest_posture_when_the_straight_path_collides(rt):
-    """A start on one side of the body and a first frame whose straight path from it
-    crosses the body or the other arm: the blend leaves the straight path."""
+@pytest.mark.parametrize("route", ["via rest posture", "elbows bent, via rest posture"])
+def test_blend_leaves_the_straight_path_when_it_collides(rt, route):
+    """A start whose straight path to the first frame crosses the body or the other arm
+    (and, for the second route, whose straight path to the rest posture does too): the
+    blend goes through the rest posture, bending the elbows first in the second case."""
     rng = np.random.default_rng(3)
-    col = rt.collision
+    col, res = rt.collision, rt.config.path_resolution
+
+    def free(*pts):
+        return not any(col.in_collision(rt.ik.full_q(x)) for a, b in zip(pts[:-1], pts[1:])
+                       for x in _path_points(rt, a, b, res))
+
     poses = random_sequence(rng, t=8)
     first = rt.solve_frames(poses)[0][0]
-    for _ in range(2000):
+    rest = rt.rest_posture
+    for _ in range(5000):
         start = rng.uniform(rt.lower, rt.upper)
-        if col.in_collision(rt.ik.full_q(start)):
+        if col.in_collision(rt.ik.full_q(start)) or free(start, first):
             continue
-        crosses = any(col.in_collision(rt.ik.full_q(x)) for x in _path_points(rt, start, first, rt.config.path_resolution))
-        via_rest = [x for a, b in ((start, rt.rest_posture), (rt.rest_posture, first))
-                    for x in _path_points(rt, a, b, rt.config.path_resolution)]
-        if crosses and not any(col.in_collision(rt.ik.full_q(x)) for x in via_rest):
+        bent = start.copy()
+        bent[[3, 10]] = rest[[3, 10]]  # right_e1, left_e1
+        if route == "via rest posture" and free(start, rest, first):
+            break
+        if route != "via rest posture" and not free(start, rest) and free(start, bent, rest, first):
             break
     else:
-        pytest.fail("no start found whose straight blend collides")
+        pytest.fail(f"no start found for the route {route!r}")
     traj = rt.retarget(poses, start=start)
-    assert traj.info["blend_route"] == "via rest posture"
-    off = traj.info["frame_offset"]
-    blend = traj.positions[: off + 1]
-    assert np.abs(blend - rt.rest_posture).max(axis=1).min() < 1e-9, "the blend passes through the rest posture"
+    assert traj.info["blend_route"] == route
+    blend = traj.positions[: traj.info["frame_offset"] + 1]
+    assert np.abs(blend - rest).max(axis=1).min() < 1e-9, "the blend passes through the rest posture"
+    if route != "via rest posture":
+        assert np.abs(blend - bent).max(axis=1).min() < 1e-9, "the blend bends the elbows first"
     assert_within_limits(rt, traj)
-    direct = rt.retarget(poses, start=rt.rest_posture)
-    assert direct.info["blend_route"] == "direct"
+    assert rt.retarget(poses, start=rest).info["blend_route"] == "direct"
 
 
 @pytest.mark.parametrize("margin", [None, 0.02], ids=["checker margin", "repair margin"])

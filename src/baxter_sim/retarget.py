@@ -20,7 +20,8 @@
    ``path_resolution`` apart), brings an arm within the margin of the other arm or the
    body is repaired by moving it back along that path toward the previous frame, as
    little as needed (bisection, before the path's first colliding point). A start blend
-   whose straight path collides goes through the rest posture instead. The previous frame is collision-free by construction,
+   whose straight path collides goes through the rest posture instead (bending the
+   elbows first if that path collides too). The previous frame is collision-free by construction,
    so a repair cannot fail (``info["unrepaired_frames"]`` is always empty).
 4. **Time scaling** (:mod:`baxter_sim.timescale`): the nominal timing is 10 frames/s;
    segments are stretched (never shortened) until no joint exceeds its URDF velocity
@@ -106,6 +107,7 @@ class Retargeter:
             raise ValueError(f"acceleration_limit must be positive, got {self.config.acceleration_limit}")
         self.max_acceleration = np.array(acc)  #: rad/s^2
         self.rest_posture = self.ik.posture.copy()  #: the IK seed for a first frame (rad)
+        self._elbows = [self.joint_names.index("right_e1"), self.joint_names.index("left_e1")]
         if self.config.repair_margin < self.config.collision_margin:
             raise ValueError(f"repair_margin ({self.config.repair_margin} m) must not be below "
                              f"collision_margin ({self.config.collision_margin} m)")
@@ -172,23 +174,32 @@ class Retargeter:
         return safe + lo * (bad - safe)
 
     def _blend(self, start: np.ndarray, first: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
-        """Rest-to-rest move(s) from ``start`` to the first frame: straight, or when that path
-        collides, through the rest posture (both legs checked); (times, positions,
-        velocities, route) with route "direct", "via rest posture" or "direct, in collision"."""
+        """Rest-to-rest move(s) from ``start`` to the first frame, through the first route
+        whose straight legs are all collision-free: direct; through the rest posture; or
+        bending the elbows to the rest posture's first (the hands come up from the body),
+        then through the rest posture. (times, positions, velocities, route name); "direct,
+        in collision" when no route is free."""
         cfg = self.config
-
-        def move(a, b):
-            return rest_to_rest(a, b, self.max_velocity, self.max_acceleration, sample_dt=cfg.frame_dt)
-
-        if self.collision is None or self._first_hit(start, first) is None:
-            return (*move(start, first), "direct")
         rest = self.rest_posture
-        if self._first_hit(start, rest) is None and self._first_hit(rest, first) is None:
-            t1, q1, v1 = move(start, rest)
-            t2, q2, v2 = move(rest, first)
-            return (np.concatenate([t1[:-1], t1[-1] + t2]), np.concatenate([q1[:-1], q2]),
-                    np.concatenate([v1[:-1], v2]), "via rest posture")
-        return (*move(start, first), "direct, in collision")
+        bent = start.copy()
+        bent[self._elbows] = rest[self._elbows]
+        routes = (("direct", [start, first]), ("via rest posture", [start, rest, first]),
+                  ("elbows bent, via rest posture", [start, bent, rest, first]))
+        name, points = "direct, in collision", routes[0][1]
+        if self.collision is not None:
+            for n, pts in routes:
+                if all(self._first_hit(a, b) is None for a, b in zip(pts[:-1], pts[1:])):
+                    name, points = n, pts
+                    break
+        else:
+            name = "direct"
+        T, Q, V = [np.zeros(1)], [points[0][None]], [np.zeros((1, len(start)))]
+        for a, b in zip(points[:-1], points[1:]):
+            t, q, v = rest_to_rest(a, b, self.max_velocity, self.max_acceleration, sample_dt=cfg.frame_dt)
+            T.append(T[-1][-1] + t[1:])
+            Q.append(q[1:])
+            V.append(v[1:])
+        return np.concatenate(T), np.concatenate(Q), np.concatenate(V), name
 
     def start_vector(self, start) -> np.ndarray:
         """A start configuration as (14,) rad in :attr:`joint_names` order.
@@ -216,8 +227,8 @@ class Retargeter:
         assumed at rest; the trajectory then begins there and blends into frame 0.
         ``traj.info`` holds ``slowdown`` (duration / nominal duration of the frames),
         ``blend_duration`` (s), ``blend_route`` (with a start: "direct", "via rest
-        posture" when the straight blend collides, or "direct, in collision" when both
-        routes do), ``repaired_frames``, ``unrepaired_frames``, ``collision_pairs`` and
+        posture" or "elbows bent, via rest posture" when the straight blend collides,
+        "direct, in collision" when every route does; see :meth:`_blend`), ``repaired_frames``, ``unrepaired_frames``, ``collision_pairs`` and
         ``start_clamped`` (rad moved to bring start into limits).
         """
         poses = validate_poses(poses)

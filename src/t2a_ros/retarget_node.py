@@ -77,8 +77,8 @@ class RetargetNode(Node):
         self.pub.publish(trajectory_to_msg(traj))
         info = traj.info
         note = "" if start is not None else " (no joint state yet: starts at the first frame)"
-        if info["blend_route"] == "via rest posture":
-            note += " (blend through the rest posture: the straight path from the start collides)"
+        if info["blend_route"] not in ("direct", "direct, in collision"):
+            note += f" (blend {info['blend_route']}: the straight path from the start collides)"
         elif info["blend_route"] == "direct, in collision":
             note += " (WARNING: the blend from the current pose passes within the collision margin)"
         self.status.report(
