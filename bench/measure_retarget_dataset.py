@@ -59,7 +59,7 @@ def main(argv=None) -> int:
     col = SelfCollision(rt.robot, rt.collision.margin, obb_meshes=False)
     exceeded = {"position": 0, "velocity": 0, "acceleration": 0, "any": 0}
     frames = colliding = repaired = unrepaired = 0
-    path_contact_samples = path_contact_traj = path_samples = blend_contact = 0
+    path_contact_samples = path_contact_traj = path_samples = blend_contact = rest_knots = 0
     prev_end, routes = None, {}
     cos_up, cos_fore, slow, ms = [], [], [], []
     t_all = time.perf_counter()
@@ -100,6 +100,7 @@ def main(argv=None) -> int:
             _, qb, _, _ = hermite_sample(tb.times[: off + 1], tb.positions[: off + 1], tb.velocities[: off + 1], per_segment=10)
             blend_contact += any(col.in_collision(rt.ik.full_q(x), margin=0.0) for x in qb)
         prev_end = q[-1]
+        rest_knots += len(tr.info["rest_knots"])
         repaired += len(tr.info["repaired_frames"])
         unrepaired += len(tr.info["unrepaired_frames"])
         slow.append(tr.info["slowdown"])
@@ -113,6 +114,7 @@ def main(argv=None) -> int:
         "frames_repaired": repaired,
         "frames_unrepaired_reported": unrepaired,
         "frames_in_collision_after_repair": int(colliding),
+        "frames_brought_to_rest": int(rest_knots),
         "path_samples_in_contact": int(path_contact_samples),
         "path_samples": int(path_samples),
         "trajectories_with_path_contact": int(path_contact_traj),
@@ -137,6 +139,7 @@ def main(argv=None) -> int:
          "{position} / {velocity} / {acceleration} / {any}".format(**exceeded)),
         ("frames repaired (collision) / reported unrepaired", f"{repaired} / {unrepaired}"),
         ("frames in self-collision after repair (coal, all pairs)", str(res["frames_in_collision_after_repair"])),
+        ("frames where the robot comes to rest (curve checks)", str(res["frames_brought_to_rest"])),
         ("executed path: samples in contact / samples (trajectories)",
          f"{res['path_samples_in_contact']} / {res['path_samples']} ({res['trajectories_with_path_contact']})"),
         ("blends from the previous clip's end: routes / with contact",

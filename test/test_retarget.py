@@ -186,6 +186,33 @@ def test_paths_between_frames_are_collision_free(rt, real_data):
     assert repaired > 0 and checked > 12 * 31
 
 
+#: dataset clips (load order) whose timed curve touched the body between two collision-free
+#: frames, with collision-free straight paths, before the curve check (found by a full scan)
+CURVE_CONTACT_CLIPS = (86, 173, 437)
+
+
+def test_timed_curve_is_contact_free_where_it_leaves_the_straight_path(rt, real_data):
+    from baxter_sim.retarget import RetargetConfig, Retargeter
+    from baxter_sim.timescale import hermite_sample
+    from t2a_model.data import load_dataset
+
+    clips = load_dataset(real_data).clips
+    unchecked = Retargeter(robot=rt.robot, config=RetargetConfig(curve_deviation_check=1e9))
+
+    def contacts(traj):
+        _, qs, _, _ = hermite_sample(traj.times, traj.positions, traj.velocities, per_segment=10)
+        return sum(rt.collision.in_collision_exhaustive(rt.ik.full_q(x), margin=0.0) for x in qs)
+
+    for i in CURVE_CONTACT_CLIPS:
+        before = unchecked.retarget(clips[i].action)
+        assert contacts(before) > 0 and before.info["rest_knots"] == [], f"clip {i} no longer needs the curve check"
+        traj = rt.retarget(clips[i].action)
+        assert contacts(traj) == 0, f"clip {i}"
+        assert traj.info["rest_knots"], f"clip {i}"
+        assert np.all(traj.velocities[traj.info["rest_knots"]] == 0.0)
+        assert_within_limits(rt, traj)
+
+
 @pytest.mark.parametrize("route", ["via rest posture", "elbows bent, via rest posture"])
 def test_blend_leaves_the_straight_path_when_it_collides(rt, route):
     """A start whose straight path to the first frame crosses the body or the other arm

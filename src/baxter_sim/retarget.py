@@ -62,6 +62,10 @@ class RetargetConfig:
     #: rad: the straight joint-space path between consecutive frames, and the blend from a
     #: start, are checked at points at most this far apart (largest joint change)
     path_resolution: float = 0.05
+    #: rad: a segment whose timed (Hermite) curve leaves the straight path by more than this
+    #: is checked at 3 points; if one collides, the robot comes to rest at both its knots,
+    #: which makes the segment the straight path (checked when the frames were)
+    curve_deviation_check: float = 0.01
     check_collisions: bool = True
     ik: IKConfig = field(default_factory=IKConfig)
 
@@ -173,6 +177,23 @@ class Retargeter:
                 lo = mid
         return safe + lo * (bad - safe)
 
+    _CURVE_S = np.array([0.25, 0.5, 0.75])[:, None, None]
+
+    def _curve_hits(self, q: np.ndarray, v: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """(N-1,) bool: segments whose Hermite curve leaves the straight path between its
+        knots by more than ``curve_deviation_check`` rad and collides at s = 1/4, 1/2 or 3/4."""
+        if self.collision is None or len(q) < 2:
+            return np.zeros(max(len(q) - 1, 0), dtype=bool)
+        s, hh = self._CURVE_S, h[None, :, None]
+        p0, p1, v0, v1 = q[None, :-1], q[None, 1:], v[None, :-1], v[None, 1:]
+        curve = ((2 * s**3 - 3 * s**2 + 1) * p0 + (s**3 - 2 * s**2 + s) * hh * v0
+                 + (-2 * s**3 + 3 * s**2) * p1 + (s**3 - s**2) * hh * v1)  # (3, N-1, J)
+        dev = np.abs(curve - (p0 + s * (p1 - p0))).max(axis=(0, 2))
+        hits = np.zeros(len(h), dtype=bool)
+        for k in np.flatnonzero(dev > self.config.curve_deviation_check):
+            hits[k] = any(self.collision.in_collision(self.ik.full_q(x)) for x in curve[:, k])
+        return hits
+
     def _blend(self, start: np.ndarray, first: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
         """Rest-to-rest move(s) from ``start`` to the first frame, through the first route
         whose straight legs are all collision-free: direct; through the rest posture; or
@@ -228,13 +249,23 @@ class Retargeter:
         ``traj.info`` holds ``slowdown`` (duration / nominal duration of the frames),
         ``blend_duration`` (s), ``blend_route`` (with a start: "direct", "via rest
         posture" or "elbows bent, via rest posture" when the straight blend collides,
-        "direct, in collision" when every route does; see :meth:`_blend`), ``repaired_frames``, ``unrepaired_frames``, ``collision_pairs`` and
+        "direct, in collision" when every route does; see :meth:`_blend`), ``repaired_frames``, ``unrepaired_frames``, ``collision_pairs``, ``rest_knots``
+        (pose frames where the robot stops, see ``curve_deviation_check``) and
         ``start_clamped`` (rad moved to bring start into limits).
         """
         poses = validate_poses(poses)
         cfg = self.config
         q, info = self.solve_frames(poses)
         h, v, scale_info = scale_segments(q, cfg.frame_dt, self.max_velocity, self.max_acceleration)
+        stops = np.zeros(len(q), dtype=bool)
+        for _ in range(4):  # new stops change the neighbouring segments' curves: check again
+            hit = self._curve_hits(q, v, h)
+            if not hit.any():
+                break
+            stops[:-1] |= hit
+            stops[1:] |= hit
+            h, v, scale_info = scale_segments(q, cfg.frame_dt, self.max_velocity, self.max_acceleration, stops=stops)
+        info["rest_knots"] = np.flatnonzero(stops).tolist()
         times = np.concatenate([[0.0], np.cumsum(h)])
         nominal = cfg.frame_dt * (len(q) - 1)
         info["slowdown"] = float(times[-1] / nominal) if nominal > 0 else 1.0

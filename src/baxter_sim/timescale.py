@@ -76,27 +76,36 @@ def _ratios(q, v, h, vmax, amax) -> np.ndarray:
 
 
 def scale_segments(q: np.ndarray, dt: float, vmax: np.ndarray, amax: np.ndarray,
-                   iterations: int = 12) -> tuple[np.ndarray, np.ndarray, dict]:
+                   iterations: int = 12, stops: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Segment durations (N-1,) s and knot velocities (N, J) rad/s within the limits.
 
     ``q`` (N, J) rad are the knots at the nominal spacing ``dt`` s; ``vmax`` and ``amax``
     (J,) are the limits to respect (rad/s, rad/s^2; any safety factor already applied).
     Each pass stretches the segments that break a limit by their own factor (per-segment
     slow-down); because stretching one segment changes its neighbours' slopes, a last
-    uniform factor over the whole path makes the result hold exactly.
+    uniform factor over the whole path makes the result hold exactly. ``stops`` (N,) bool
+    marks knots where the robot is to be at rest (velocity 0): a segment between two of
+    them is the straight joint-space line between its knots.
     """
     n = len(q)
     h = np.full(max(n - 1, 0), float(dt))
     if n < 2:
         return h, np.zeros_like(q), {"passes": 0, "uniform_factor": 1.0}
+
+    def velocities(h):
+        v = pchip_velocities(q, h)
+        if stops is not None:
+            v[stops] = 0.0
+        return v
+
     passes = 0
     for passes in range(1, iterations + 1):
-        v = pchip_velocities(q, h)
+        v = velocities(h)
         r = _ratios(q, v, h, vmax, amax)
         if r.max() <= 1.0:
             break
         h = h * np.maximum(r, 1.0) * 1.001
-    v = pchip_velocities(q, h)
+    v = velocities(h)
     f = float(max(1.0, _ratios(q, v, h, vmax, amax).max()))
     if f > 1.0:
         f *= 1.0 + 1e-9
