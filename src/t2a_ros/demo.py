@@ -175,7 +175,7 @@ def pose_frame_at(rec: Recording, tau: float) -> int:
 
 def render_gif(rec: Recording, out: Path, fps: float = 10.0) -> tuple[Path, int, float]:
     """Write the GIF; (path, frames, speed-up)."""
-    from PIL import Image, ImageDraw
+    from PIL import Image, ImageDraw, ImageFont
 
     from baxter_sim.render import View, render
     from baxter_sim.sim import BaxterSim
@@ -192,6 +192,7 @@ def render_gif(rec: Recording, out: Path, fps: float = 10.0) -> tuple[Path, int,
     with BaxterSim(gui=False, gravity=False) as sim:
         lo, hi = sim.limits.lower, sim.limits.upper
         order = [rec.joint_names.index(nm) for nm in sim.joint_names]
+        font = ImageFont.load_default(size=13)  # Pillow's scalable font (the bitmap one drops spaces)
         for t in wall:
             i = int(np.clip(np.searchsorted(rec.state_times, t), 0, len(rec.state_times) - 1))
             q = np.clip(rec.states[i, order], lo, hi)
@@ -204,9 +205,9 @@ def render_gif(rec: Recording, out: Path, fps: float = 10.0) -> tuple[Path, int,
             img.paste(Image.fromarray(skel), (w, CAPTION_HEIGHT))
             d = ImageDraw.Draw(img)
             caption = rec.sentence if len(rec.sentence) <= 48 else rec.sentence[:45] + "..."
-            d.text((6, 5), f'"{caption}"', fill=(20, 20, 20))
+            d.text((6, 4), f'"{caption}"', fill=(20, 20, 20), font=font)
             clock = f"t = {max(0.0, tau):4.1f} s" + (f"  (x{speed:.1f})" if speed > 1 else "")
-            d.text((w + SKELETON_WIDTH - 6 - d.textlength(clock), 5), clock, fill=(90, 90, 90))
+            d.text((w + SKELETON_WIDTH - 6 - d.textlength(clock, font=font), 4), clock, fill=(90, 90, 90), font=font)
             frames.append(img.quantize(colors=96, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE))
     out.parent.mkdir(parents=True, exist_ok=True)
     frames[0].save(out, save_all=True, append_images=frames[1:], duration=int(round(1000 / fps)), loop=0,
