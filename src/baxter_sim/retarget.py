@@ -42,7 +42,7 @@ from t2a_model.pose import POSE_DIM, normalize_pose
 from .collision import DEFAULT_MARGIN, SelfCollision
 from .ik import BoneIK, IKConfig
 from .robot import ARM_JOINTS, Baxter, load_baxter
-from .timescale import rest_to_rest, scale_segments
+from .timescale import hermite_positions, rest_to_rest, scale_segments
 from .trajectory import Trajectory
 
 NOMINAL_FRAME_DT = 0.1  #: s, the paper's 10 frames per second
@@ -177,18 +177,16 @@ class Retargeter:
                 lo = mid
         return safe + lo * (bad - safe)
 
-    _CURVE_S = np.array([0.25, 0.5, 0.75])[:, None, None]
+    _CURVE_S = np.array([0.25, 0.5, 0.75])
 
     def _curve_hits(self, q: np.ndarray, v: np.ndarray, h: np.ndarray) -> np.ndarray:
         """(N-1,) bool: segments whose Hermite curve leaves the straight path between its
         knots by more than ``curve_deviation_check`` rad and collides at s = 1/4, 1/2 or 3/4."""
         if self.collision is None or len(q) < 2:
             return np.zeros(max(len(q) - 1, 0), dtype=bool)
-        s, hh = self._CURVE_S, h[None, :, None]
-        p0, p1, v0, v1 = q[None, :-1], q[None, 1:], v[None, :-1], v[None, 1:]
-        curve = ((2 * s**3 - 3 * s**2 + 1) * p0 + (s**3 - 2 * s**2 + s) * hh * v0
-                 + (-2 * s**3 + 3 * s**2) * p1 + (s**3 - s**2) * hh * v1)  # (3, N-1, J)
-        dev = np.abs(curve - (p0 + s * (p1 - p0))).max(axis=(0, 2))
+        s = self._CURVE_S[:, None, None]
+        curve = hermite_positions(q, v, h, self._CURVE_S)  # (3, N-1, J)
+        dev = np.abs(curve - (q[None, :-1] + s * np.diff(q, axis=0)[None])).max(axis=(0, 2))
         hits = np.zeros(len(h), dtype=bool)
         for k in np.flatnonzero(dev > self.config.curve_deviation_check):
             hits[k] = any(self.collision.in_collision(self.ik.full_q(x)) for x in curve[:, k])
@@ -206,14 +204,11 @@ class Retargeter:
         bent[self._elbows] = rest[self._elbows]
         routes = (("direct", [start, first]), ("via rest posture", [start, rest, first]),
                   ("elbows bent, via rest posture", [start, bent, rest, first]))
-        name, points = "direct, in collision", routes[0][1]
-        if self.collision is not None:
-            for n, pts in routes:
-                if all(self._first_hit(a, b) is None for a, b in zip(pts[:-1], pts[1:])):
-                    name, points = n, pts
-                    break
-        else:
-            name = "direct"
+        name, points = ("direct" if self.collision is None else "direct, in collision"), routes[0][1]
+        for n, pts in routes if self.collision is not None else ():
+            if all(self._first_hit(a, b) is None for a, b in zip(pts[:-1], pts[1:])):
+                name, points = n, pts
+                break
         T, Q, V = [np.zeros(1)], [points[0][None]], [np.zeros((1, len(start)))]
         for a, b in zip(points[:-1], points[1:]):
             t, q, v = rest_to_rest(a, b, self.max_velocity, self.max_acceleration, sample_dt=cfg.frame_dt)

@@ -135,16 +135,28 @@ def rest_to_rest(q0: np.ndarray, q1: np.ndarray, vmax: np.ndarray, amax: np.ndar
     return t, pos, vel
 
 
+def hermite_positions(q: np.ndarray, v: np.ndarray, h: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Positions (len(s), N-1, J) of every Hermite segment at the fractions ``s`` (in [0, 1]).
+
+    ``q``, ``v`` (N, J) knot positions and velocities; ``h`` (N-1,) segment durations (s).
+    """
+    s = np.asarray(s, dtype=float)[:, None, None]
+    hh = h[None, :, None]
+    p0, p1, v0, v1 = q[None, :-1], q[None, 1:], v[None, :-1], v[None, 1:]
+    return ((2 * s**3 - 3 * s**2 + 1) * p0 + (s**3 - 2 * s**2 + s) * hh * v0
+            + (-2 * s**3 + 3 * s**2) * p1 + (s**3 - s**2) * hh * v1)
+
+
 def hermite_sample(times: np.ndarray, q: np.ndarray, v: np.ndarray, per_segment: int = 20):
     """Dense samples (t, q, qdot, qddot) of the Hermite curve, for checking (not for speed)."""
-    out_t, out_q, out_v, out_a = [], [], [], []
+    out_t, out_v, out_a = [], [], []
     s = np.linspace(0.0, 1.0, per_segment, endpoint=False)[:, None]
+    pos = hermite_positions(q, v, np.diff(times), s[:, 0]).transpose(1, 0, 2)  # (N-1, per_segment, J)
+    out_q = list(pos)
     for k in range(len(times) - 1):
         h = times[k + 1] - times[k]
         p0, p1, v0, v1 = q[k], q[k + 1], v[k], v[k + 1]
-        h00, h10, h01, h11 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2
         out_t.append(times[k] + s[:, 0] * h)
-        out_q.append(h00 * p0 + h10 * h * v0 + h01 * p1 + h11 * h * v1)
         d = (p1 - p0) / h
         out_v.append(6 * s * (1 - s) * d + (3 * s**2 - 4 * s + 1) * v0 + (3 * s**2 - 2 * s) * v1)
         out_a.append((6 * (1 - 2 * s) * d + (6 * s - 4) * v0 + (6 * s - 2) * v1) / h)
