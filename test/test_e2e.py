@@ -279,7 +279,10 @@ def test_sentence_moves_robot_along_its_trajectory(suite):
     n_traj = len(suite.trajectories)
     t0 = suite.say("a man is waving his hand")
     suite.wait(lambda: suite.events(t0, "baxter_bridge", "executing"), 20, "the bridge to execute")
-    # DDS orders the messages of each writer, not across the three nodes
+    # DDS orders the messages of each writer, not across the three nodes: the language and
+    # retarget statuses and the trajectory itself may arrive after the bridge's status
+    suite.wait(lambda: suite.events(t0, "t2a_language", "generated") and suite.events(t0, "t2a_retarget", "retargeted")
+               and len(suite.trajectories) > n_traj, 5, "the upstream statuses and the trajectory")
     stages = [e[2]["stage"] for e in suite.events(t0, "t2a_language")]
     assert stages[:2] == ["accepted", "generated"], stages
     assert suite.events(t0, "t2a_retarget", "retargeted")
@@ -414,6 +417,7 @@ def test_language_node_killed_and_restarted_while_bridge_publishes(suite):
     assert suite.language_event(t0, sentence)[2]["stage"] == "generated", new.output()
     suite.wait(lambda: suite.events(t0, "baxter_bridge", "executing"), 15, "the bridge to execute")
     t_exec = suite.events(t0, "baxter_bridge", "executing")[0][0]
+    suite.wait(lambda: len(suite.trajectories) > n_traj, 5, "the trajectory (another writer than the status)")
     assert len(suite.trajectories) > n_traj
     traj = suite.trajectories[-1][1]
     suite.spin(2.0)
