@@ -308,7 +308,8 @@ BAD_INPUTS = {
     "blank": (" \t \n  ", "empty or blank"),
     "too long": ("wave your hand " * 70, "the limit is 1000"),
     "control characters": ("wave\x07 your\x1b[2J hand", "control characters"),
-    "no usable word": ("!!! ... ???", "no usable word"),
+    "no English word": ("!!! ... ???", "no English word"),
+    "no known word": ("qzxwv zzkvtq", "no known word"),
 }
 
 
@@ -347,7 +348,7 @@ def test_say_exits_0_when_done_and_nonzero_when_rejected(suite):
     assert "slow-down x" in good.stdout and "joints moved" in good.stdout, good.stdout
     bad = _say("!!! ???", "--timeout", "10")
     assert bad.returncode == 1, bad.stdout + bad.stderr
-    assert "rejected by t2a_language" in bad.stdout and "no usable word" in bad.stdout, bad.stdout
+    assert "rejected by t2a_language" in bad.stdout and "no English word" in bad.stdout, bad.stdout
 
 
 def test_flood_of_200_sentences_newest_wins_bounded_memory_flat(suite):

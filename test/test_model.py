@@ -139,18 +139,37 @@ def test_exported_model_round_trip_and_determinism(tiny_run):
     assert meta["kind"] == "gan" and "provenance" in meta
 
 
-def test_oov_words_are_reported(tiny_run):
+def test_unknown_words_are_reported_and_left_out(tiny_run):
     from t2a_model import Text2Action
 
     root, _, _ = tiny_run
     gan = Text2Action.load(root / "models" / "t2a_gan")
-    res = gan.generate_with_info("someone will wavingly clapperize", num_samples=1, seed=0)
-    assert res.oov[0] == ["wavingly", "clapperize"]
+    res = gan.generate_with_info("someone will qzxwv clap zzkvtq", num_samples=1, seed=0)
+    assert res.tokens[0] == ["someone", "will", "qzxwv", "clap", "zzkvtq"]
+    assert res.oov[0] == ["qzxwv", "zzkvtq"]
     assert res.actions.shape == (1, 32, 24) and np.all(np.isfinite(res.actions))
+    # the unknown words are left out: the same action as the sentence without them
+    np.testing.assert_allclose(res.actions, gan.generate("someone will clap", 1, seed=0), atol=1e-6)
+    # words the training captions never used still have pretrained vectors (GloVe)
+    res = gan.generate_with_info("a robot juggles flaming torches", num_samples=1, seed=0)
+    assert res.oov[0] == []
+
+
+def test_pretrained_vectors_share_meaning_across_words(tiny_run):
+    from t2a_model import Text2Action
+
+    root, _, _ = tiny_run
+    emb = Text2Action.load(root / "models" / "t2a_gan").embedding
+    cos = lambda a, b: float(a @ b / np.linalg.norm(a) / np.linalg.norm(b))  # noqa: E731
+    v = {w: emb.word_vector(w) for w in ("coffee", "tea", "drinks", "drinking", "violin")}
+    assert cos(v["coffee"], v["tea"]) > cos(v["coffee"], v["violin"]) + 0.2
+    assert cos(v["drinks"], v["drinking"]) > 0.3
+    assert emb.word_vector("qzxwv") is None
 
 
 @pytest.mark.parametrize("sentence, message", [
-    ("", "empty"), ("   \t ", "empty"), ("x" * 1001, "limit"), ("?!,. ...", "no usable word"),
+    ("", "empty"), ("   \t ", "empty"), ("x" * 1001, "limit"), ("?!,. ...", "no English word"),
+    ("qzxwv zzkvtq", "no known word: 'qzxwv', 'zzkvtq' are in no vocabulary"), ("\u4f60\u597d\u4e16\u754c", "no English word"),
     ("a man\x00 waves", "control characters"), (" ".join(["wave"] * 41), "words"), (None, "string"),
 ])
 def test_bad_sentences_raise_clear_errors(tiny_run, sentence, message):

@@ -64,3 +64,38 @@ def test_gan_motion_energy_close_to_real_on_test_groups(gan, baseline, real_data
     assert 0.7 <= ratio <= 1.3, f"GAN motion energy is {ratio:.2f} x the real test clips'"
     base = baseline.generate(sentences, num_samples=1, seed=1)
     assert metrics.motion_energy(base.reshape(-1, 32, 24)) / real < ratio  # the paper: the baseline is less dynamic
+
+
+#: the six sentences of the model card's figure (docs/action_grid.png)
+FIGURE = {"drink": "a woman drinks a coffee", "wave": "a man is waving his hand", "throw": "a man is throwing a ball",
+          "dance": "a girl is dancing to the hip hop beat", "cook": "a chef is cooking in the kitchen",
+          "exercise": "a man is doing exercise"}
+
+
+def test_gan_actions_follow_the_sentence(gan):
+    """What a reader sees in the figure, measured over 32 samples of each sentence: drinking brings
+    a hand nearer the head than cooking does, waving raises a hand above the shoulder (cooking does
+    not), dancing moves more than cooking."""
+    acts = {k: gan.generate(s, num_samples=32, seed=0) for k, s in FIGURE.items()}
+    head = {k: float(np.median(metrics.hand_to_head(a))) for k, a in acts.items()}
+    raise_ = {k: float(np.median(metrics.hand_raise(a))) for k, a in acts.items()}
+    energy = {k: metrics.motion_energy(a) for k, a in acts.items()}
+    assert head["drink"] < head["cook"] - 0.2, head
+    assert raise_["wave"] > 0.0 > raise_["cook"], raise_
+    assert energy["dance"] > 1.3 * energy["cook"], energy
+
+
+def test_gan_samples_change_with_the_sentence_more_than_with_z(gan):
+    """Text-blind generators fail this: the spread between sentences' mean actions is larger
+    than what z changes for one sentence would predict by chance."""
+    acts = gan.generate(list(FIGURE.values()), num_samples=16, seed=0)  # (6, 16, 32, 24)
+    means = acts.mean(1).reshape(6, -1)
+    between = np.mean([np.linalg.norm(means[i] - means[j]) for i in range(6) for j in range(i + 1, 6)])
+    # the same figure for 6 groups drawn by shuffling the samples across sentences
+    rng = np.random.default_rng(0)
+    flat = acts.reshape(96, -1)
+    null = []
+    for _ in range(50):
+        m = flat[rng.permutation(96)].reshape(6, 16, -1).mean(1)
+        null.append(np.mean([np.linalg.norm(m[i] - m[j]) for i in range(6) for j in range(i + 1, 6)]))
+    assert between > 2.0 * np.max(null), (between, max(null))

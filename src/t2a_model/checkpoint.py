@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-from .embedding import WordEmbedding
+from .embedding import embedding_from_meta
 from .model import T2AConfig, TextEncoder, Generator
 
 WEIGHTS = "model.safetensors"
@@ -26,7 +26,7 @@ class ModelFileError(RuntimeError):
     """A model folder is missing, incomplete or corrupt."""
 
 
-def save_model_dir(path, cfg: T2AConfig, E: TextEncoder, G: Generator, emb: WordEmbedding,
+def save_model_dir(path, cfg: T2AConfig, E: TextEncoder, G: Generator, emb,
                    kind: str, provenance: dict | None = None, dtype=torch.float16) -> Path:
     from safetensors.torch import save_file
 
@@ -64,9 +64,9 @@ def load_model_dir(path, device="cpu"):
     try:
         E.load_state_dict({k[2:]: v.float() for k, v in tensors.items() if k.startswith("E.")})
         G.load_state_dict({k[2:]: v.float() for k, v in tensors.items() if k.startswith("G.")})
-        emb = WordEmbedding.from_tensors({k: v.float().numpy() for k, v in tensors.items() if k.startswith("embedding.")},
-                                         meta["embedding"])
-    except (RuntimeError, KeyError) as exc:
+        emb = embedding_from_meta({k: v.float().numpy() for k, v in tensors.items() if k.startswith("embedding.")},
+                                  meta["embedding"])
+    except (RuntimeError, KeyError, ValueError) as exc:
         raise ModelFileError(f"{path / WEIGHTS} does not match its config: {exc}") from None
     E.to(device).eval()
     G.to(device).eval()

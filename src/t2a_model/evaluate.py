@@ -6,6 +6,8 @@ Motion and text features come from the contrastive matcher of :mod:`t2a_model.ma
 (``models/t2a_matcher``, trained on the training split only). For each split, rows:
 
 * ``gan``, ``baseline``: ``--samples`` samples (different z) of every distinct caption of the split;
+* ``nearest``: as many training clips of the most similar training captions (:mod:`t2a_model.nearest`),
+  the yardstick a generative model should beat;
 * ``real``: the split's real clips (the ceiling);
 * ``random``: for every caption, clips drawn at random from the **training** split (other
   caption groups, so unrelated to the caption) -- the floor.
@@ -52,7 +54,7 @@ log = logging.getLogger("t2a_model.evaluate")
 
 TARGET_DIVERSITY_FRACTION = 0.30
 REAL_GROUP_DISTANCE = 9.72  #: within-group distance over all 2,337 real clips (README of the data)
-ROWS = ("real", "gan", "baseline", "random")
+ROWS = ("real", "gan", "baseline", "nearest", "random")
 METRICS = ("fid", "r_precision_top1", "r_precision_top2", "r_precision_top3", "matching_distance",
            "diversity", "multimodality", "motion_energy", "asymmetry")
 
@@ -313,7 +315,7 @@ def plot_metrics(r: dict, png: Path) -> None:
     import matplotlib.pyplot as plt
 
     names = [k for k in ROWS if k in r]
-    colors = {"real": "#4c72b0", "gan": "#dd8452", "baseline": "#55a868", "random": "#8c8c8c"}
+    colors = {"real": "#4c72b0", "gan": "#dd8452", "baseline": "#55a868", "nearest": "#8172b3", "random": "#8c8c8c"}
     fig, axes = plt.subplots(2, 5, figsize=(16, 6))
     for ax, m in zip(axes.flat, METRICS):
         vals = [r[k][m] for k in names]
@@ -368,7 +370,10 @@ def main(argv=None) -> int:
         ds = load_dataset(args.data)
         matcher_path = Path(args.matcher) if args.matcher else models_dir() / "t2a_matcher"
         matcher = Matcher.load(matcher_path)
-        models = {"gan": Text2Action.load(args.gan), "baseline": Text2Action.load(args.baseline)}
+        from .nearest import NearestCaptions
+
+        models = {"gan": Text2Action.load(args.gan), "baseline": Text2Action.load(args.baseline),
+                  "nearest": NearestCaptions(ds.split("train"))}
         results = {sp: evaluate_split(ds, sp, matcher, models, args.samples, args.seed, args.fid_repeats)
                    for sp in splits}
     except (DatasetError, ValueError, RuntimeError, ModelFileError) as exc:
@@ -392,7 +397,8 @@ def main(argv=None) -> int:
            "settings": {"samples": args.samples, "seed": args.seed, "fid_repeats": args.fid_repeats,
                         "candidates": 32, "diversity_pairs": 300, "matcher": _shown(matcher_path),
                         "matcher_val": matcher.meta.get("val_saved_checkpoint"),
-                        "gan": _shown(models["gan"].path), "baseline": _shown(models["baseline"].path)}}
+                        "gan": _shown(models["gan"].path), "baseline": _shown(models["baseline"].path),
+                        "nearest": {"k": models["nearest"].k, "glove_weight": models["nearest"].glove_weight}}}
     (out / "metrics.json").write_text(json.dumps(doc, indent=1))
     text = "\n".join(md)
     (out / "metrics.md").write_text(text)

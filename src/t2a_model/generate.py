@@ -29,7 +29,7 @@ def main(argv=None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if res.oov[0]:
-        print(f"note: words not in the training vocabulary, embedded from sub-words: {', '.join(res.oov[0])}", file=sys.stderr)
+        print(f"warning: words in no vocabulary, left out: {', '.join(res.oov[0])}", file=sys.stderr)
     if args.out:
         np.save(args.out, res.actions)
         print(f"wrote {args.out}: {res.actions.shape} float32 ({model.kind} model)")

@@ -55,3 +55,24 @@ def within_group_distance(clips) -> float:
 def motion_energy(actions: np.ndarray) -> float:
     """Mean frame-to-frame change of the bone vectors of (N, T, 24) actions."""
     return _motion_energy(np.asarray(actions))
+
+
+def hand_to_head(actions: np.ndarray) -> np.ndarray:
+    """(N,) closest approach of either wrist to the head over each (T, 24) action, in the
+    authors' viewer's bone-length units (upper arm 0.9): drinking and eating bring it down."""
+    from .pose import pose_to_joints
+
+    j = pose_to_joints(np.asarray(actions, np.float64))
+    head = j[..., 0, :]
+    d = np.minimum(np.linalg.norm(j[..., 4, :] - head, axis=-1), np.linalg.norm(j[..., 7, :] - head, axis=-1))
+    return d.min(-1)
+
+
+def hand_raise(actions: np.ndarray) -> np.ndarray:
+    """(N,) highest height of either wrist above its own shoulder over each action (same units):
+    positive when a hand is raised above the shoulder, as in waving."""
+    from .pose import pose_to_joints
+
+    j = pose_to_joints(np.asarray(actions, np.float64))
+    up = np.maximum(j[..., 4, 2] - j[..., 2, 2], j[..., 7, 2] - j[..., 5, 2])
+    return up.max(-1)

@@ -161,14 +161,34 @@ class Generator(nn.Module):
 
 class Discriminator(nn.Module):
     """D: the same attention decoder run over a real or generated action, w_t = 0 in place
-    of z; D = sigma(W_d d_To + b_d). Returns the logit (apply sigmoid for D)."""
+    of z; D = sigma(W_d d_To + b_d). Returns the logit (apply sigmoid for D).
 
-    def __init__(self, cfg: T2AConfig):
+    Beside the paper's real/fake output, :meth:`match` scores how well actions fit sentences
+    in contrastive form (our addition, see models/MODEL_CARD.md): the same cell run over the
+    action with no sentence (c_t = 0) gives an action vector, the mean of E's states a sentence
+    vector, and their cosine is the score, so one batch scores every action against every sentence.
+    """
+
+    def __init__(self, cfg: T2AConfig, n_match: int = 128):
         super().__init__()
         self.cfg = cfg
         self.attention = Attention(cfg.n, cfg.n, cfg.n)
         self.cell = GeneratorCell(cfg.n_x, cfg.n, 0, cfg.n_x_proj, cfg.n)
         self.W_d = nn.Linear(cfg.n, 1)
+        self.match_x = nn.Linear(cfg.n, n_match, bias=False)
+        self.match_t = nn.Sequential(nn.Linear(cfg.n, cfg.n), nn.Tanh(), nn.Linear(cfg.n, n_match, bias=False))
+
+    def match(self, x: torch.Tensor, h: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Unit action vectors (B_x, n_match) of x (B_x, T_o, n_x) and sentence vectors (B_h, n_match)."""
+        B, n = x.shape[0], self.cfg.n
+        d = x.new_zeros(B, n)
+        C = x.new_zeros(B, n)
+        c = x.new_zeros(B, n)
+        for t in range(x.shape[1]):
+            d, C = self.cell(x[:, t], c, None, d, C)
+        m = mask.to(h.dtype)[..., None]
+        t_vec = self.match_t((h * m).sum(1) / m.sum(1).clamp_min(1))
+        return F.normalize(self.match_x(d), dim=-1), F.normalize(t_vec, dim=-1)
 
     def forward(self, x: torch.Tensor, h: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """x (B, T_o, n_x), h (B, T_i, n), mask (B, T_i) -> logits (B,)."""
@@ -239,6 +259,16 @@ def autoencoder_loss(x, x_hat, e, e_hat, mask, a1: float = 1.0, a2: float = 5.0)
     l_e = (((e - e_hat) ** 2).sum(-1) * m).sum(-1) / m.sum(-1).clamp_min(1)
     l_x, l_e = l_x.mean(), l_e.mean()
     return a1 * l_x + a2 * l_e, l_x, l_e
+
+
+def matching_loss(x_vec, t_vec, owner, x_groups, t_groups, tau: float = 0.1):
+    """InfoNCE of actions against sentences: x_vec (N, d) are actions, t_vec (S, d) sentences,
+    ``owner`` (N,) the index of each action's own sentence; other sentences of the action's
+    caption group (``x_groups`` (N,), ``t_groups`` (S,)) are not counted as negatives."""
+    logits = x_vec @ t_vec.T / tau  # (N, S)
+    same = (x_groups[:, None] == t_groups[None, :])
+    same[torch.arange(len(owner), device=owner.device), owner] = False
+    return F.cross_entropy(logits.masked_fill(same, float("-inf")), owner)
 
 
 def discriminator_loss(real_logit, fake_logit):

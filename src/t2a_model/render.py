@@ -2,9 +2,11 @@
 
     python -m t2a_model.render "a girl is dancing to the hip hop beat" --samples 3 --out fig.png [--gif fig.gif]
     python -m t2a_model.render --sentences "s1" "s2" "s3" --seed 4 --out fixed_z.png
+    python -m t2a_model.render --sentences "s1" "s2" --samples 3 --out grid.png
 
 The first form draws ``--samples`` samples of one sentence (one row per z); the second one
-fixed z (``--seed``) across several sentences (one row per sentence). Frames 0, 5, ..., 30
+fixed z (``--seed``) across several sentences (one row per sentence); the third ``--samples``
+rows per sentence, sample k under the same z for every sentence. Frames 0, 5, ..., 30
 (0.0 to 3.0 s at 10 fps). The skeleton is :func:`t2a_model.pose.pose_to_joints` in the data's
 frame (x forward, y left, z up), seen by an orthographic camera from the front (``--azim 0``)
 or a 3/4 view (default ``--azim 30``); the right arm is red, the left arm blue.
@@ -163,7 +165,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m t2a_model.render", description=__doc__.split("\n\n")[0])
     ap.add_argument("sentence", nargs="?", help="one sentence: a row per z sample")
     ap.add_argument("--sentences", nargs="+", help="several sentences under one fixed z (--seed): a row per sentence")
-    ap.add_argument("--samples", type=int, default=3, help="z samples of the one sentence (default 3)")
+    ap.add_argument("--samples", type=int, help="z samples per sentence (default 3 for one sentence, 1 for --sentences)")
     ap.add_argument("--seed", type=int, default=0, help="z seed (default 0)")
     ap.add_argument("--model", default=None, help="'gan' (default), 'baseline' or a model folder")
     ap.add_argument("--out", help="PNG of poses every 0.5 s")
@@ -184,13 +186,17 @@ def main(argv=None) -> int:
     try:
         model = Text2Action.load(args.model)
         if args.sentence is not None:
-            acts = model.generate(args.sentence, args.samples, seed=args.seed)
+            acts = model.generate(args.sentence, args.samples or 3, seed=args.seed)
             rows = [(f"z #{k + 1}", a) for k, a in enumerate(acts)]
             title = f"{args.sentence!r} ({model.kind}, seed {args.seed})"
-        else:
+        elif not args.samples or args.samples == 1:
             # one call per sentence with the same seed: the same z for every sentence
             rows = [(s, model.generate(s, 1, seed=args.seed)[0]) for s in args.sentences]
             title = f"one z (seed {args.seed}) across sentences ({model.kind})"
+        else:
+            rows = [(f"{s} (z #{k + 1})", a) for s in args.sentences
+                    for k, a in enumerate(model.generate(s, args.samples, seed=args.seed))]
+            title = f"{args.samples} z (seed {args.seed}) for each sentence ({model.kind})"
         written = []
         if args.out:
             written.append(render_png(rows, args.out, title, azim=args.azim, elev=args.elev))

@@ -30,7 +30,9 @@ MAX_CHARS = 1000
 #: size measured (1 thread, generate() median, machine shared): 1 sample 2.9 ms against 7.0 ms, 16 samples of
 #: one sentence 8.1 against 20.3 ms, 5 sentences x 8 samples 26.5 against 44.5 ms, 1024 samples 0.39 against 0.88 s.
 FAST_MAX_BATCH = 1024
+MAX_SAMPLES = 1024  #: most samples in one request
 MODEL_NAMES = {"gan": "t2a_gan", "baseline": "t2a_baseline"}
+NEAREST = "nearest"  #: the caption lookup of t2a_model.nearest (reads the training split from $T2A_DATA)
 
 
 def models_dir() -> Path:
@@ -55,13 +57,48 @@ def check_sentence(sentence) -> str:
     return folded
 
 
+def check_encoding(sentence: str, e: np.ndarray, tokens: list[str], oov: list[str], max_words: int) -> None:
+    """ValueError naming the problem when an embedded sentence cannot be used."""
+    if len(tokens) > max_words:
+        raise ValueError(f"sentence has {len(tokens)} words; the limit is {max_words}")
+    if not tokens:
+        raise ValueError(f"sentence {sentence!r} has no English word (letters or digits)")
+    if len(e) == 0:
+        raise ValueError(f"sentence {sentence!r} has no known word: {', '.join(repr(w) for w in oov[:8])} "
+                         f"{'is' if len(oov) == 1 else 'are'} in no vocabulary")
+
+
+def check_request(sentence, num_samples) -> tuple[list, bool]:
+    """(the sentences, whether one string was given); ValueError for a bad request."""
+    single = isinstance(sentence, str)
+    if not single and not isinstance(sentence, (list, tuple)):
+        raise ValueError(f"sentence must be a string or a list of strings, got {type(sentence).__name__}")
+    sentences = [sentence] if single else list(sentence)
+    if not sentences:
+        raise ValueError("no sentences given")
+    if isinstance(num_samples, bool) or not isinstance(num_samples, (int, np.integer)) or not 1 <= num_samples <= MAX_SAMPLES:
+        raise ValueError(f"num_samples must be an integer from 1 to {MAX_SAMPLES}, got {num_samples!r}")
+    return sentences, single
+
+
+def pad_batch(embedded: Sequence[np.ndarray], dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sentences' (T_i, dim) word vectors as one zero-padded (B, max T_i, dim) batch and its (B, max T_i) mask."""
+    L = max([len(x) for x in embedded] + [1])
+    e = np.zeros((len(embedded), L, dim), np.float32)
+    mask = np.zeros((len(embedded), L), bool)
+    for i, x in enumerate(embedded):
+        e[i, :len(x)] = x
+        mask[i, :len(x)] = True
+    return e, mask
+
+
 @dataclass
 class Generation:
     """What :meth:`Text2Action.generate_with_info` returns."""
 
     actions: np.ndarray  #: (num_samples, 32, 24) or (len, num_samples, 32, 24) float32
     tokens: list[list[str]] = field(default_factory=list)
-    oov: list[list[str]] = field(default_factory=list)  #: words embedded from sub-words only
+    oov: list[list[str]] = field(default_factory=list)  #: words in no vocabulary, left out of the sentence
 
 
 class Text2Action:
@@ -76,9 +113,14 @@ class Text2Action:
 
     @classmethod
     def load(cls, path: str | os.PathLike | None = None, device: str = "cpu") -> "Text2Action":
-        """``None`` or ``"gan"``: the shipped GAN; ``"baseline"``: the shipped baseline; else a folder."""
+        """``None`` or ``"gan"``: the shipped GAN; ``"baseline"``: the shipped baseline; ``"nearest"``:
+        the caption lookup (:class:`t2a_model.nearest.NearestCaptions`, needs ``$T2A_DATA``); else a folder."""
         if path is None:
             path = "gan"
+        if path == NEAREST:
+            from .nearest import NearestCaptions
+
+            return NearestCaptions.from_dataset()
         if isinstance(path, str) and path in MODEL_NAMES:
             path = models_dir() / MODEL_NAMES[path]
         return cls(Path(path), device)
@@ -87,29 +129,14 @@ class Text2Action:
         """Embeddings (T_i, n_e), tokens and OOV tokens; ValueError for unusable sentences."""
         s = check_sentence(sentence)
         e, tokens, oov = self.embedding.embed(s)
-        if len(tokens) > self.cfg.max_words:
-            raise ValueError(f"sentence has {len(tokens)} words; the limit is {self.cfg.max_words}")
-        if len(e) == 0:
-            raise ValueError(f"sentence {s!r} has no usable word (letters or digits)")
+        check_encoding(s, e, tokens, oov, self.cfg.max_words)
         return e, tokens, oov
 
     @torch.inference_mode()
     def generate_with_info(self, sentence: str | Sequence[str], num_samples: int = 1, seed: int | None = None) -> Generation:
-        single = isinstance(sentence, str)
-        if not single and not isinstance(sentence, (list, tuple)):
-            raise ValueError(f"sentence must be a string or a list of strings, got {type(sentence).__name__}")
-        sentences = [sentence] if single else list(sentence)
-        if not sentences:
-            raise ValueError("no sentences given")
-        if not isinstance(num_samples, (int, np.integer)) or num_samples < 1 or num_samples > 1024:
-            raise ValueError(f"num_samples must be an integer from 1 to 1024, got {num_samples!r}")
+        sentences, single = check_request(sentence, num_samples)
         encoded = [self.encode(s) for s in sentences]
-        L = max(len(e) for e, _, _ in encoded)
-        e = np.zeros((len(encoded), L, self.cfg.n_e), np.float32)
-        mask = np.zeros((len(encoded), L), bool)
-        for i, (ei, _, _) in enumerate(encoded):
-            e[i, :len(ei)] = ei
-            mask[i, :len(ei)] = True
+        e, mask = pad_batch([ei for ei, _, _ in encoded], self.cfg.n_e)
         if self.kind == "baseline":
             z = None  # the likelihood baseline was trained, and is used, with z = 0
         else:

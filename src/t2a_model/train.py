@@ -7,11 +7,14 @@
 Stage 1 trains the autoencoder (E, the G-shaped text-to-action decoder fed z = 0, and the
 action-to-text decoder) on L_a; its best validation checkpoint is exported as the
 likelihood baseline. Stage 2 freezes E, initialises G from the stage-1 decoder and trains
-D and G alternately on Eq. 1 with G's non-saturating loss.
+D and G alternately on Eq. 1 with G's non-saturating loss, plus (``cpu`` schedule) two
+terms that make G follow the sentence (see :func:`stage2_step` and models/MODEL_CARD.md):
+D is matching-aware (a real action under another caption group's sentence is "fake",
+Reed et al. 2016), and G has a best-of-K reconstruction term.
 
 Everything a run writes goes to ``--run-dir``: ``stage1.pt`` / ``stage2.pt`` (resumable
 checkpoints, written every ``--checkpoint-every`` epochs), ``losses.csv``, ``losses.png``,
-``embedding.safetensors``. ``--export DIR`` writes the shipped model folders
+``embedding.json``. ``--export DIR`` writes the shipped model folders
 ``DIR/t2a_baseline`` and ``DIR/t2a_gan``.
 """
 
@@ -30,33 +33,36 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from .checkpoint import save_model_dir
 from .data import DatasetError, load_dataset
-from .embedding import WordEmbedding, train_embedding
+from .embedding import PretrainedEmbedding
 from .model import (sample_z, Autoencoder, Discriminator, T2AConfig, autoencoder_loss,
-                    discriminator_loss, generator_loss)
+                    discriminator_loss, generator_loss, matching_loss)
 from . import metrics
 
 log = logging.getLogger("t2a_model.train")
 
 #: The paper's hyper-parameters, and the measured CPU schedule (see models/MODEL_CARD.md).
+#: cls: weight of D's mismatched-sentence term (0: the paper's D); rec: weight of G's best-of-K
+#: reconstruction term (0: the paper's G loss); adv: weight of G's adversarial term; k: samples per pair.
 SCHEDULES = {
     "paper": dict(epochs1=250, epochs2=400, batch=32, lr1=5e-5, lr_d=2e-6, lr_g=2e-6, pairs="all", beta1_2=0.9,
-                  amp="none", z_rho=0.0),
-    # ~1/10 of the paper's steps, so larger learning rates; D 5x faster than G (two time-scale
-    # updates): at 1e-4 D stayed at chance for 15 epochs and G never got a useful signal.
-    "cpu": dict(epochs1=30, epochs2=50, batch=64, lr1=1e-3, lr_d=1e-3, lr_g=2e-4, pairs="clip", beta1_2=0.5,
-                amp="bf16", z_rho=0.9),
+                  amp="none", z_rho=0.0, cls=0.0, rec=0.0, adv=1.0, k=1, rec_mode="best", match=0.0, match_g=0.0),
+    # ~1/100 of the paper's optimiser steps, so larger learning rates; D faster than G (two time-scale updates).
+    "cpu": dict(epochs1=30, epochs2=60, batch=64, lr1=1e-3, lr_d=1e-3, lr_g=5e-4, pairs="clip", beta1_2=0.5,
+                amp="bf16", z_rho=0.9, cls=1.0, rec=1.0, adv=0.1, k=4, rec_mode="best", match=1.0, match_g=0.3),
 }
 CSV_FIELDS = ["stage", "epoch", "wall_s", "loss", "loss_x", "loss_e", "val_loss", "val_loss_x", "val_loss_e",
-              "d_loss", "g_loss", "d_real", "d_fake", "val_d_loss", "val_g_loss", "val_diversity", "val_energy_ratio"]
+              "d_loss", "g_loss", "rec_loss", "d_real", "d_fake", "d_wrong", "match_g", "match_d", "val_d_loss", "val_g_loss",
+              "val_diversity", "val_energy_ratio", "val_fid", "val_top3", "val_multimodality", "val_score"]
 
 
 class Corpus:
     """The split's sentences as padded embedding tensors and its clips as one action tensor."""
 
-    def __init__(self, clips, emb: WordEmbedding, device, max_words: int):
+    def __init__(self, clips, emb, device, max_words: int):
         sentences = sorted({s for c in clips for s in c.captions})
         self.sentences = sentences
         index = {s: i for i, s in enumerate(sentences)}
@@ -69,8 +75,24 @@ class Corpus:
         self.e = torch.from_numpy(E).to(device)
         self.lengths = torch.tensor([len(e) for e in embs], device=device)
         self.actions = torch.from_numpy(np.stack([c.action for c in clips])).to(device)
+        self.groups = torch.tensor([c.group for c in clips], device=device)
         self.captions = [[index[s] for s in c.captions if keep[index[s]]] for c in clips]
         self.pairs = np.array([(ci, si) for ci, caps in enumerate(self.captions) for si in caps], dtype=np.int64)
+        # describes[c, s]: sentence s is a caption of clip c's caption group (so not a mismatch for it)
+        group_sents: dict[int, set] = {}
+        for c, caps in zip(clips, self.captions):
+            group_sents.setdefault(c.group, set()).update(caps)
+        self.describes = torch.zeros(len(clips), len(sentences), dtype=torch.bool, device=device)
+        for ci, c in enumerate(clips):
+            self.describes[ci, sorted(group_sents[c.group])] = True
+        # members[c]: the clips of clip c's caption group, padded with -1 (for the chamfer term)
+        by_group: dict[int, list[int]] = {}
+        for ci, c in enumerate(clips):
+            by_group.setdefault(c.group, []).append(ci)
+        M = max(len(v) for v in by_group.values())
+        self.members = torch.full((len(clips), M), -1, dtype=torch.long, device=device)
+        for ci, c in enumerate(clips):
+            self.members[ci, :len(by_group[c.group])] = torch.tensor(by_group[c.group], device=device)
 
     def epoch_pairs(self, mode: str, rng: np.random.Generator) -> np.ndarray:
         """'all': every (clip, caption) pair; 'clip': one random caption per clip."""
@@ -80,20 +102,16 @@ class Corpus:
             pairs = np.array([(ci, caps[rng.integers(len(caps))]) for ci, caps in enumerate(self.captions) if caps])
         return pairs[rng.permutation(len(pairs))]
 
-    def batch(self, pairs: np.ndarray):
-        ci = torch.as_tensor(pairs[:, 0], device=self.actions.device)
-        si = torch.as_tensor(pairs[:, 1], device=self.actions.device)
-        lengths = self.lengths[si]
-        L = int(lengths.max())
-        e = self.e[si, :L]
-        mask = torch.arange(L, device=e.device)[None, :] < lengths[:, None]
-        return self.actions[ci], e, mask
-
-    def sentence_batch(self, si: np.ndarray):
+    def sentence_batch(self, si):
         si = torch.as_tensor(si, device=self.e.device)
         lengths = self.lengths[si]
         L = int(lengths.max())
         return self.e[si, :L], torch.arange(L, device=self.e.device)[None, :] < lengths[:, None]
+
+    def batch(self, pairs: np.ndarray):
+        ci = torch.as_tensor(pairs[:, 0], device=self.actions.device)
+        e, mask = self.sentence_batch(pairs[:, 1])
+        return self.actions[ci], e, mask
 
 
 def _batches(pairs, bs):
@@ -120,9 +138,11 @@ def plot_losses(csv_path: Path, png_path: Path) -> None:
     import matplotlib.pyplot as plt
 
     rows = list(csv.DictReader(open(csv_path)))
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for stage, ax, keys, title in (("1", axes[0], ("loss", "val_loss", "loss_x", "val_loss_x"), "stage 1: L_a"),
-                                   ("2", axes[1], ("d_loss", "g_loss", "val_d_loss", "val_g_loss"), "stage 2: D and G")):
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    panels = (("1", axes[0], ("loss", "val_loss", "loss_x", "val_loss_x"), "stage 1: L_a"),
+              ("2", axes[1], ("d_loss", "g_loss", "rec_loss", "val_d_loss"), "stage 2: D and G"),
+              ("2", axes[2], ("val_fid", "val_top3", "val_energy_ratio"), "stage 2: validation (matcher)"))
+    for stage, ax, keys, title in panels:
         rs = [r for r in rows if r["stage"] == stage]
         for k in keys:
             pts = [(int(r["epoch"]), float(r[k])) for r in rs if r.get(k)]
@@ -138,16 +158,29 @@ def plot_losses(csv_path: Path, png_path: Path) -> None:
     plt.close(fig)
 
 
-def _save(path: Path, obj: dict) -> None:
+# -- checkpoints -------------------------------------------------------------------------------
+def save_checkpoint(path: Path, epoch: int, best: float, **state) -> None:
+    """Atomically write modules' and optimisers' state dicts (and plain values) to ``path``."""
+    obj = {"epoch": epoch, "best": best,
+           **{k: v.state_dict() if hasattr(v, "state_dict") else v for k, v in state.items()}}
     tmp = path.with_suffix(".tmp")
     torch.save(obj, tmp)
     os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path, device, **state) -> tuple[int, float]:
+    """Restore the named modules/optimisers from ``path``; returns (epoch, best)."""
+    ck = torch.load(path, map_location=device, weights_only=True)
+    for k, v in state.items():
+        v.load_state_dict(ck[k])
+    return int(ck["epoch"]), float(ck["best"])
 
 
 def _load(path: Path, device) -> dict:
     return torch.load(path, map_location=device, weights_only=True)
 
 
+# -- validation --------------------------------------------------------------------------------
 @torch.no_grad()
 def validate_stage1(ae: Autoencoder, corpus: Corpus, bs: int = 256) -> tuple[float, float, float]:
     ae.eval()
@@ -163,9 +196,33 @@ def validate_stage1(ae: Autoencoder, corpus: Corpus, bs: int = 256) -> tuple[flo
     return tuple(float(v) for v in tot / n)
 
 
+class _InTraining:
+    """E and G of a run with the ``generate`` contract of :class:`t2a_model.sample.Text2Action`,
+    so that validation runs the evaluator's own code (:func:`t2a_model.evaluate.evaluate_split`)."""
+
+    def __init__(self, E, G, emb):
+        self.E, self.G, self.emb = E, G, emb
+
+    @torch.no_grad()
+    def generate(self, sentences, num_samples: int = 1, seed: int | None = None) -> np.ndarray:
+        from .pose import normalize_pose
+        from .sample import pad_batch
+
+        e, mask = pad_batch([self.emb.embed(s)[0][:self.G.cfg.max_words] for s in sentences], self.emb.dim)
+        dev = self.G.x0.device
+        e = torch.from_numpy(e).to(dev).repeat_interleave(num_samples, 0)
+        mask = torch.from_numpy(mask).to(dev).repeat_interleave(num_samples, 0)
+        gen = None if seed is None else torch.Generator().manual_seed(int(seed))
+        z = sample_z(len(e), self.G.cfg, gen, dev)
+        x = normalize_pose(self.G(self.E(e), mask, z).float().cpu().numpy())
+        return x.reshape(len(sentences), num_samples, *x.shape[1:]).astype(np.float32)
+
+
 @torch.no_grad()
-def validate_stage2(E, G, D, corpus: Corpus, seed: int, num_samples: int = 4, max_sentences: int = 96) -> dict:
-    """Val D/G losses, and the quality figures of the model card on the val split."""
+def validate_stage2(E, G, D, corpus: Corpus, seed: int, emb=None, ds=None, matcher=None,
+                    num_samples: int = 4, max_sentences: int = 96) -> dict:
+    """Val D/G losses and raw-action figures; with a matcher, the evaluator's FID, R-precision
+    top-3 and multimodality of G on the val split (``num_samples`` per caption)."""
     G.eval(), D.eval()
     gen = torch.Generator(device="cpu").manual_seed(seed)
     pairs = corpus.pairs[np.random.default_rng(seed).permutation(len(corpus.pairs))[:512]]
@@ -185,17 +242,135 @@ def validate_stage2(E, G, D, corpus: Corpus, seed: int, num_samples: int = 4, ma
         "val_diversity": float(metrics.sample_diversity(samples)),
         "val_energy_ratio": float(metrics.motion_energy(samples.reshape(-1, *samples.shape[2:])) / metrics.motion_energy(real)),
     }
+    if matcher is not None:
+        from .evaluate import evaluate_split
+
+        r = evaluate_split(ds, "val", matcher, {"gan": _InTraining(E, G, emb)}, samples=num_samples, seed=seed,
+                           fid_repeats=4)["gan"]
+        out.update(val_fid=r["fid"], val_top3=r["r_precision_top3"], val_multimodality=r["multimodality"],
+                   val_energy_ratio=r["motion_energy_ratio"])
     G.train(), D.train()
     return out
 
 
 def stage2_score(v: dict, real_group_distance: float) -> float:
-    """Model selection on val (lower is better): motion energy close to the data's, and
-    diversity of at least 30% of the within-group distance of real clips."""
-    return abs(math.log(max(v["val_energy_ratio"], 1e-6))) + max(0.0, 1.0 - v["val_diversity"] / (0.3 * real_group_distance))
+    """Model selection on val (lower is better).
+
+    With the matcher's figures: FID minus twice R-precision top-3 (the two targets), plus
+    |log energy ratio| (motion energy close to the data's). Without them: energy close to the
+    data's and diversity of at least 30% of the within-group distance of real clips."""
+    energy = abs(math.log(max(v["val_energy_ratio"], 1e-6)))
+    if "val_fid" in v:
+        return v["val_fid"] - 2.0 * v["val_top3"] + energy
+    return energy + max(0.0, 1.0 - v["val_diversity"] / (0.3 * real_group_distance))
 
 
-def main(argv=None) -> int:
+# -- the two stages ----------------------------------------------------------------------------
+def stage1_epoch(ae, opt, corpus: Corpus, sched: dict, rng, amp) -> np.ndarray:
+    """One epoch of L_a (Fig. 8); returns the mean (L_a, action term, text term)."""
+    tot, n = np.zeros(3), 0
+    for b in _batches(corpus.epoch_pairs(sched["pairs"], rng), sched["batch"]):
+        x, e, mask = corpus.batch(b)
+        with amp():
+            xh, eh = ae(e, mask)
+        L, lx, le = autoencoder_loss(x, xh.float(), e, eh.float(), mask)
+        opt.zero_grad(set_to_none=True)
+        L.backward()
+        torch.nn.utils.clip_grad_norm_(ae.parameters(), 1.0)
+        opt.step()
+        tot += np.array([L.item(), lx.item(), le.item()]) * len(b)
+        n += len(b)
+    return tot / n
+
+
+def _bce(logit, target: float, weight=None):
+    t = torch.full_like(logit, target)
+    if weight is None:
+        return F.binary_cross_entropy_with_logits(logit, t)
+    return (F.binary_cross_entropy_with_logits(logit, t, reduction="none") * weight).sum() / weight.sum().clamp_min(1)
+
+
+def stage2_step(E, G, D, opt_d, opt_g, corpus: Corpus, b: np.ndarray, sched: dict, amp, rng) -> np.ndarray:
+    """One D step and one G step of Algorithm 1 on the pairs ``b``.
+
+    D: real actions under their sentence are real; G's actions are fake; with ``cls`` > 0 a
+    real action under a sentence of another caption group is fake too (matching-aware D,
+    Reed et al. 2016), so D must read the sentence. G: ``adv`` times the non-saturating loss,
+    plus ``rec`` times the best-of-``k`` reconstruction error (of k samples under different z,
+    only the one closest to the real clip is pulled to it: it fits the data without making G
+    ignore z). With ``match`` > 0, D's contrastive head (:meth:`Discriminator.match`) learns on real
+    pairs which sentence of the batch each action belongs to, and G gets ``match_g`` times the
+    same loss on its samples: every sample of a sentence must be told apart from the batch's other
+    sentences' actions. Returns (D loss, G loss, reconstruction, D(x), D(G(z)), D(x, wrong
+    sentence), G's matching loss, D's matching loss).
+    """
+    B, K = len(b), int(sched["k"])
+    x, e, mask = corpus.batch(b)
+    wrong = b[:, 1][rng.permutation(B)]
+    dev = x.device
+    mismatch = (~corpus.describes[torch.as_tensor(b[:, 0], device=dev), torch.as_tensor(wrong, device=dev)]).float()
+    e_w, mask_w = corpus.sentence_batch(wrong)
+    with torch.no_grad():
+        h, h_w = E(e), E(e_w)
+    hk, mk = h.repeat_interleave(K, 0), mask.repeat_interleave(K, 0)
+    z = sample_z(B * K, G.cfg, device=x.device)
+    with amp():
+        fake = G(hk, mk, z)  # (B K, T, 24)
+        # D step: maximise log D(x, c) + log(1 - D(G(z, c), c)) (Eq. 1) [+ log(1 - D(x, c'))]
+        real_logit = D(x, h, mask).float()
+        fake_logit = D(fake[::K].detach(), h, mask).float()
+        wrong_logit = D(x, h_w, mask_w).float() if sched["cls"] else None
+    ld = _bce(real_logit, 1.0) + _bce(fake_logit, 0.0)
+    if wrong_logit is not None:
+        ld = ld + sched["cls"] * _bce(wrong_logit, 0.0, mismatch)
+    grp = corpus.groups[torch.as_tensor(b[:, 0], device=dev)]
+    own = torch.arange(B, device=dev)
+    lm = torch.zeros(())
+    if sched.get("match", 0.0):
+        with amp():
+            xv, tv = D.match(x, h, mask)
+        lm = matching_loss(xv.float(), tv.float(), own, grp, grp)
+        ld = ld + sched["match"] * lm
+    opt_d.zero_grad(set_to_none=True)
+    ld.backward()
+    opt_d.step()
+    # G step: maximise log D(G(z, c), c), and fit the data with the best of k samples
+    with amp():
+        fake_logit_g = D(fake, hk, mk).float()
+    lg = generator_loss(fake_logit_g)
+    fk = fake.float().view(B, K, *x.shape[1:])
+    if sched.get("rec_mode", "best") == "chamfer":
+        # the k samples against every clip of the pair's caption group: each sample is pulled to its
+        # nearest clip (its action is one of the caption's), each clip to its nearest sample (all are covered)
+        mem = corpus.members[torch.as_tensor(b[:, 0], device=dev)]  # (B, M)
+        valid = mem >= 0
+        tgt = corpus.actions[mem.clamp_min(0)]  # (B, M, T, 24)
+        err = ((fk[:, :, None] - tgt[:, None]) ** 2).sum(-1).mean(-1)  # (B, K, M)
+        err = err.masked_fill(~valid[:, None], float("inf"))
+        precision = err.min(2).values.mean()
+        cover = err.min(1).values  # (B, M)
+        rec = precision + (cover.masked_fill(~valid, 0).sum(1) / valid.sum(1)).mean()
+    else:
+        err = ((fk - x[:, None]) ** 2).sum(-1).mean(-1)  # (B, K)
+        rec = err.min(1).values.mean()
+    loss = sched["adv"] * lg + sched["rec"] * rec
+    lmg = torch.zeros(())
+    if sched.get("match", 0.0):
+        with amp():
+            fv, tv = D.match(fake, h, mask)
+        lmg = matching_loss(fv.float(), tv.float().detach(), own.repeat_interleave(K), grp.repeat_interleave(K), grp)
+        loss = loss + sched["match_g"] * lmg
+    opt_g.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(G.parameters(), 1.0)
+    opt_g.step()
+    d_wrong = (torch.sigmoid(wrong_logit.detach()) * mismatch).sum() / mismatch.sum().clamp_min(1) if wrong_logit is not None else torch.tensor(float("nan"))
+    return np.array([ld.item(), lg.item(), rec.item(), torch.sigmoid(real_logit).mean().item(),
+                     torch.sigmoid(fake_logit).mean().item(), float(d_wrong), lmg.item(), lm.item()])
+
+
+# -- the command line --------------------------------------------------------------------------
+def parse_args(argv=None):
     ap = argparse.ArgumentParser(prog="python -m t2a_model.train", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     ap.add_argument("--data", help="dataset folder (default: $T2A_DATA)")
@@ -213,6 +388,16 @@ def main(argv=None) -> int:
     ap.add_argument("--pairs", choices=("all", "clip"), help="an epoch is every pair, or one caption per clip")
     ap.add_argument("--amp", choices=("none", "bf16"), help="bfloat16 autocast for the forward passes")
     ap.add_argument("--z-rho", dest="z_rho", type=float, help="frame-to-frame correlation of z (0: i.i.d., the paper)")
+    ap.add_argument("--cls", type=float, help="weight of D's mismatched-sentence term (0: the paper's D)")
+    ap.add_argument("--rec", type=float, help="weight of G's best-of-k reconstruction term (0: the paper's G loss)")
+    ap.add_argument("--adv", type=float, help="weight of G's adversarial term")
+    ap.add_argument("--k", type=int, help="samples per pair for the best-of-k term")
+    ap.add_argument("--match", type=float, help="weight of D's contrastive matching term (0: none)")
+    ap.add_argument("--match-g", dest="match_g", type=float, help="weight of G's contrastive matching term")
+    ap.add_argument("--rec-mode", dest="rec_mode", choices=("best", "chamfer"),
+                    help="best: best of k against the pair's clip; chamfer: k samples against the caption group's clips")
+    ap.add_argument("--matcher", default="", help="matcher folder for validation (default: models/t2a_matcher; "
+                    "'none': select by motion energy and diversity only)")
     ap.add_argument("--device", default="cpu", help="cpu or cuda")
     ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch default)")
     ap.add_argument("--seed", type=int, default=0)
@@ -222,14 +407,138 @@ def main(argv=None) -> int:
     ap.add_argument("--export", help="write t2a_baseline/ and t2a_gan/ model folders here when done")
     ap.add_argument("--tiny", action="store_true", help="a tiny network (tests and smoke runs)")
     ap.add_argument("--max-clips", type=int, default=0, help="use only this many training clips (smoke runs)")
-    args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    return ap.parse_args(argv)
+
+
+def resolve_schedule(args) -> dict:
+    """The preset named by ``--schedule`` with the single flags that override it; ValueError if invalid."""
     sched = dict(SCHEDULES[args.schedule])
     if args.lr2 is not None:
         sched["lr_d"] = sched["lr_g"] = args.lr2
-    for k in ("epochs1", "epochs2", "batch", "lr1", "lr_d", "lr_g", "pairs", "amp", "z_rho"):
+    for k in ("epochs1", "epochs2", "batch", "lr1", "lr_d", "lr_g", "pairs", "amp", "z_rho", "cls", "rec", "adv", "k",
+              "rec_mode", "match", "match_g"):
         if getattr(args, k) is not None:
             sched[k] = getattr(args, k)
+    if not 0.0 <= sched["z_rho"] < 1.0:
+        raise ValueError(f"--z-rho must be in [0, 1), got {sched['z_rho']}")
+    if sched["k"] < 1 or sched["batch"] < 2:
+        raise ValueError(f"--k must be at least 1 and --batch at least 2, got {sched['k']} and {sched['batch']}")
+    for k in ("cls", "rec", "adv", "match", "match_g"):
+        if not (sched[k] >= 0 and math.isfinite(sched[k])):
+            raise ValueError(f"--{k} must be a finite weight >= 0, got {sched[k]}")
+    return sched
+
+
+def run_stage1(ae, train: Corpus, val: Corpus, sched: dict, args, run: Path, amp, losses: LossLog, t_start) -> float:
+    """Stage 1 (Fig. 8): the autoencoder on L_a; keeps the best validation L_a in stage1_best.pt."""
+    from tqdm import tqdm
+
+    opt = torch.optim.Adam(ae.parameters(), lr=sched["lr1"])
+    s1, s1_best = run / "stage1.pt", run / "stage1_best.pt"
+    start, best = 0, float("inf")
+    if args.resume and s1.is_file():
+        start, best = load_checkpoint(s1, ae.G.x0.device, model=ae, opt=opt)
+        log.info("stage 1: resumed at epoch %d", start)
+    bar = tqdm(range(start, sched["epochs1"]), desc="stage 1", initial=start, total=sched["epochs1"], mininterval=5)
+    for epoch in bar:
+        torch.manual_seed(args.seed * 100003 + epoch)
+        tot = stage1_epoch(ae, opt, train, sched, np.random.default_rng((args.seed, 1, epoch)), amp)
+        row = {"stage": 1, "epoch": epoch + 1, "wall_s": round(time.perf_counter() - t_start, 1),
+               "loss": tot[0], "loss_x": tot[1], "loss_e": tot[2]}
+        if (epoch + 1) % args.checkpoint_every == 0 or epoch + 1 == sched["epochs1"]:
+            vl = validate_stage1(ae, val)
+            row.update(val_loss=vl[0], val_loss_x=vl[1], val_loss_e=vl[2])
+            if vl[0] < best:
+                best = vl[0]
+                save_checkpoint(s1_best, epoch + 1, best, model=ae, val_loss=vl[0])
+            save_checkpoint(s1, epoch + 1, best, model=ae, opt=opt)
+            bar.set_postfix(loss=f"{tot[0]:.3f}", val=f"{vl[0]:.3f}")
+        losses.write(row)
+        if "val_loss" in row:
+            plot_losses(losses.path, run / "losses.png")
+    return best
+
+
+def run_stage2(ae, train: Corpus, val: Corpus, sched: dict, args, run: Path, amp, losses: LossLog, t_start,
+               validation: dict, real_group_distance: float) -> float:
+    """Stage 2 (Algorithm 1): E frozen, G from stage 1's decoder, D new; keeps the best on val."""
+    from tqdm import tqdm
+
+    device = ae.G.x0.device
+    E, G, D = ae.E, ae.G, Discriminator(ae.cfg).to(device)  # G shares the stage-1 decoder's weights
+    E.requires_grad_(False)
+    E.eval()
+    betas = (sched["beta1_2"], 0.999)
+    opt_d = torch.optim.Adam(D.parameters(), lr=sched["lr_d"], betas=betas)
+    opt_g = torch.optim.Adam(G.parameters(), lr=sched["lr_g"], betas=betas)
+    s2, s2_best = run / "stage2.pt", run / "stage2_best.pt"
+    start, best = 0, float("inf")
+    if args.resume and s2.is_file():
+        start, best = load_checkpoint(s2, device, G=G, D=D, opt_d=opt_d, opt_g=opt_g)
+        log.info("stage 2: resumed at epoch %d", start)
+    bar = tqdm(range(start, sched["epochs2"]), desc="stage 2", initial=start, total=sched["epochs2"], mininterval=5)
+    for epoch in bar:
+        rng = np.random.default_rng((args.seed, 2, epoch))
+        torch.manual_seed(args.seed * 100003 + 7919 + epoch)
+        tot, n = np.zeros(8), 0
+        for b in _batches(train.epoch_pairs(sched["pairs"], rng), sched["batch"]):
+            if len(b) < 2:
+                continue
+            tot += stage2_step(E, G, D, opt_d, opt_g, train, b, sched, amp, rng) * len(b)
+            n += len(b)
+        tot /= n
+        row = {"stage": 2, "epoch": epoch + 1, "wall_s": round(time.perf_counter() - t_start, 1),
+               "d_loss": tot[0], "g_loss": tot[1], "rec_loss": tot[2], "d_real": tot[3], "d_fake": tot[4],
+               "d_wrong": tot[5], "match_g": tot[6], "match_d": tot[7]}
+        if (epoch + 1) % args.checkpoint_every == 0 or epoch + 1 == sched["epochs2"]:
+            v = validate_stage2(E, G, D, val, seed=args.seed, **validation)
+            score = float(stage2_score(v, real_group_distance))
+            row.update(v, val_score=score)
+            if score < best:
+                best = score
+                save_checkpoint(s2_best, epoch + 1, best, G=G, score=score, **v)
+            save_checkpoint(s2, epoch + 1, best, G=G, D=D, opt_d=opt_d, opt_g=opt_g)
+            bar.set_postfix(d=f"{tot[0]:.3f}", rec=f"{tot[2]:.3f}", fid=f"{v.get('val_fid', float('nan')):.3f}",
+                            top3=f"{v.get('val_top3', float('nan')):.3f}", energy=f"{v['val_energy_ratio']:.2f}")
+            log.info("stage 2 epoch %d: %s", epoch + 1, json.dumps({k: round(float(x), 4) for k, x in row.items()}))
+        losses.write(row)
+        if "val_score" in row:
+            plot_losses(losses.path, run / "losses.png")
+    return best
+
+
+def _embedding(run: Path, train_clips, resume: bool) -> PretrainedEmbedding:
+    """GloVe, centred and scaled on the training captions (saved in the run dir, reused on --resume)."""
+    path = run / "embedding.json"
+    if resume and path.is_file():
+        d = json.loads(path.read_text())
+        return PretrainedEmbedding(d["scale"], np.asarray(d["mean"], np.float32), d["source"])
+    emb = PretrainedEmbedding.for_corpus([s for c in train_clips for s in c.captions])
+    path.write_text(json.dumps({**emb.meta(), "mean": emb.mean.tolist()}))
+    return emb
+
+
+def _matcher(arg: str):
+    if arg == "none":
+        return None
+    from .matching import Matcher
+    from .sample import models_dir
+
+    path = Path(arg) if arg else models_dir() / "t2a_matcher"
+    if not path.is_dir():
+        log.warning("no matcher at %s: stage 2 is selected by motion energy and diversity only", path)
+        return None
+    return Matcher.load(path)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        sched = resolve_schedule(args)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         print("error: --device cuda requested but torch sees no CUDA device", file=sys.stderr)
         return 2
@@ -240,7 +549,6 @@ def main(argv=None) -> int:
     torch.manual_seed(args.seed)
     run = Path(args.run_dir)
     run.mkdir(parents=True, exist_ok=True)
-
     try:
         ds = load_dataset(args.data, seed=args.split_seed)
     except DatasetError as exc:
@@ -250,147 +558,34 @@ def main(argv=None) -> int:
     if args.max_clips:
         train_clips = train_clips[:args.max_clips]
         val_clips = val_clips[:max(4, args.max_clips // 10)]
-    cfg = T2AConfig(n=32, n_x_proj=32, n_e_proj=16, n_e=16) if args.tiny else T2AConfig()
+    emb = _embedding(run, train_clips, args.resume)
+    cfg = T2AConfig(n_e=emb.dim, n=32, n_x_proj=32, n_e_proj=16) if args.tiny else T2AConfig(n_e=emb.dim)
     cfg.z_rho = float(sched["z_rho"])
-    if not 0.0 <= cfg.z_rho < 1.0:
-        print(f"error: --z-rho must be in [0, 1), got {cfg.z_rho}", file=sys.stderr)
-        return 2
-
-    emb_path = run / "embedding.safetensors"
-    if args.resume and emb_path.is_file():
-        from safetensors.numpy import load_file
-
-        emb = WordEmbedding.from_tensors(load_file(str(emb_path)), json.loads((run / "embedding.json").read_text()))
-    else:
-        emb = train_embedding([s for c in train_clips for s in c.captions], dim=cfg.n_e, seed=args.seed)
-        from safetensors.numpy import save_file
-
-        save_file(emb.tensors(), str(emb_path))
-        (run / "embedding.json").write_text(json.dumps(emb.meta()))
     train, val = Corpus(train_clips, emb, device, cfg.max_words), Corpus(val_clips, emb, device, cfg.max_words)
-    x0 = torch.from_numpy(np.stack([c.action for c in train_clips])[:, 0].mean(0)).to(device)
     real_group_distance = metrics.within_group_distance(ds.split("train"))
     info = {"schedule": args.schedule, **sched, "seed": args.seed, "split_seed": args.split_seed,
-            "train_clips": len(train_clips), "train_pairs": int(len(train.pairs)), "val_pairs": int(len(val.pairs)),
-            "device": str(device), "torch_threads": torch.get_num_threads(), "machine": platform.processor() or platform.machine(),
-            "real_within_group_distance": real_group_distance}
+            "embedding": emb.source, "train_clips": len(train_clips), "train_pairs": int(len(train.pairs)),
+            "val_pairs": int(len(val.pairs)), "device": str(device), "torch_threads": torch.get_num_threads(),
+            "machine": platform.processor() or platform.machine(), "real_within_group_distance": real_group_distance}
     log.info("training with %s", json.dumps(info))
     losses = LossLog(run / "losses.csv", args.resume)
     t_start = time.perf_counter()
 
-    # ---------------- stage 1: the autoencoder on L_a (Fig. 8) ----------------
     ae = Autoencoder(cfg).to(device)
-    ae.G.x0.copy_(x0)
-    s1 = run / "stage1.pt"
-    s1_best = run / "stage1_best.pt"
+    ae.G.x0.copy_(torch.from_numpy(ds.mean_first_pose("train") if not args.max_clips
+                                   else np.stack([c.action for c in train_clips])[:, 0].mean(0)))
     if args.stage in ("1", "all"):
-        opt = torch.optim.Adam(ae.parameters(), lr=sched["lr1"])
-        start, best = 0, float("inf")
-        if args.resume and s1.is_file():
-            ck = _load(s1, device)
-            ae.load_state_dict(ck["model"]), opt.load_state_dict(ck["opt"])
-            start, best = ck["epoch"], ck["best"]
-            log.info("stage 1: resumed at epoch %d", start)
-        from tqdm import tqdm
-
-        bar = tqdm(range(start, sched["epochs1"]), desc="stage 1", initial=start, total=sched["epochs1"], mininterval=5)
-        for epoch in bar:
-            rng = np.random.default_rng((args.seed, 1, epoch))
-            torch.manual_seed(args.seed * 100003 + epoch)
-            tot, n = np.zeros(3), 0
-            for b in _batches(train.epoch_pairs(sched["pairs"], rng), sched["batch"]):
-                x, e, mask = train.batch(b)
-                with amp():
-                    xh, eh = ae(e, mask)
-                L, lx, le = autoencoder_loss(x, xh.float(), e, eh.float(), mask)
-                opt.zero_grad(set_to_none=True)
-                L.backward()
-                torch.nn.utils.clip_grad_norm_(ae.parameters(), 1.0)
-                opt.step()
-                tot += np.array([L.item(), lx.item(), le.item()]) * len(b)
-                n += len(b)
-            tot /= n
-            row = {"stage": 1, "epoch": epoch + 1, "wall_s": round(time.perf_counter() - t_start, 1),
-                   "loss": tot[0], "loss_x": tot[1], "loss_e": tot[2]}
-            if (epoch + 1) % args.checkpoint_every == 0 or epoch + 1 == sched["epochs1"]:
-                vl = validate_stage1(ae, val)
-                row.update(val_loss=vl[0], val_loss_x=vl[1], val_loss_e=vl[2])
-                if vl[0] < best:
-                    best = vl[0]
-                    _save(s1_best, {"model": ae.state_dict(), "epoch": epoch + 1, "val_loss": vl[0]})
-                _save(s1, {"model": ae.state_dict(), "opt": opt.state_dict(), "epoch": epoch + 1, "best": best})
-                plot_losses(run / "losses.csv", run / "losses.png")
-                bar.set_postfix(loss=f"{tot[0]:.3f}", val=f"{vl[0]:.3f}")
-            losses.write(row)
-        info["stage1_best_val_loss"] = best
-    # ---------------- stage 2: Algorithm 1 ----------------
+        info["stage1_best_val_loss"] = run_stage1(ae, train, val, sched, args, run, amp, losses, t_start)
     if args.stage in ("2", "all"):
+        s1_best = run / "stage1_best.pt"
         if not s1_best.is_file():
             print(f"error: stage 2 needs stage 1's {s1_best}; run --stage 1 first", file=sys.stderr)
             return 2
         ae.load_state_dict(_load(s1_best, device)["model"])
-        E, G, D = ae.E, ae.G, Discriminator(cfg).to(device)  # G shares the stage-1 decoder's weights
-        E.requires_grad_(False)
-        E.eval()
-        betas = (sched["beta1_2"], 0.999)
-        opt_d = torch.optim.Adam(D.parameters(), lr=sched["lr_d"], betas=betas)
-        opt_g = torch.optim.Adam(G.parameters(), lr=sched["lr_g"], betas=betas)
-        s2, s2_best = run / "stage2.pt", run / "stage2_best.pt"
-        start, best = 0, float("inf")
-        if args.resume and s2.is_file():
-            ck = _load(s2, device)
-            G.load_state_dict(ck["G"]), D.load_state_dict(ck["D"])
-            opt_d.load_state_dict(ck["opt_d"]), opt_g.load_state_dict(ck["opt_g"])
-            start, best = ck["epoch"], ck["best"]
-            log.info("stage 2: resumed at epoch %d", start)
-        from tqdm import tqdm
-
-        bar = tqdm(range(start, sched["epochs2"]), desc="stage 2", initial=start, total=sched["epochs2"], mininterval=5)
-        for epoch in bar:
-            rng = np.random.default_rng((args.seed, 2, epoch))
-            torch.manual_seed(args.seed * 100003 + 7919 + epoch)
-            tot, n = np.zeros(4), 0
-            for b in _batches(train.epoch_pairs(sched["pairs"], rng), sched["batch"]):
-                x, e, mask = train.batch(b)
-                z = sample_z(len(b), cfg, device=device)
-                with amp():
-                    with torch.no_grad():
-                        h = E(e)
-                    fake = G(h, mask, z)
-                    # D step: maximise log D(x, c) + log(1 - D(G(z, c), c))  (Eq. 1)
-                    real_logit, fake_logit = D(x, h, mask), D(fake.detach(), h, mask)
-                real_logit, fake_logit = real_logit.float(), fake_logit.float()
-                ld = discriminator_loss(real_logit, fake_logit)
-                opt_d.zero_grad(set_to_none=True)
-                ld.backward()
-                opt_d.step()
-                # G step: maximise log D(G(z, c), c)
-                with amp():
-                    fake_logit_g = D(fake, h, mask)
-                lg = generator_loss(fake_logit_g.float())
-                opt_g.zero_grad(set_to_none=True)
-                lg.backward()
-                torch.nn.utils.clip_grad_norm_(G.parameters(), 1.0)
-                opt_g.step()
-                tot += np.array([ld.item(), lg.item(), torch.sigmoid(real_logit).mean().item(),
-                                 torch.sigmoid(fake_logit).mean().item()]) * len(b)
-                n += len(b)
-            tot /= n
-            row = {"stage": 2, "epoch": epoch + 1, "wall_s": round(time.perf_counter() - t_start, 1),
-                   "d_loss": tot[0], "g_loss": tot[1], "d_real": tot[2], "d_fake": tot[3]}
-            if (epoch + 1) % args.checkpoint_every == 0 or epoch + 1 == sched["epochs2"]:
-                v = validate_stage2(E, G, D, val, seed=args.seed)
-                row.update(v)
-                score = float(stage2_score(v, real_group_distance))
-                if score < best:
-                    best = score
-                    _save(s2_best, {"G": G.state_dict(), "epoch": epoch + 1, "score": score, **v})
-                _save(s2, {"G": G.state_dict(), "D": D.state_dict(), "opt_d": opt_d.state_dict(),
-                           "opt_g": opt_g.state_dict(), "epoch": epoch + 1, "best": best})
-                plot_losses(run / "losses.csv", run / "losses.png")
-                bar.set_postfix(d=f"{tot[0]:.3f}", g=f"{tot[1]:.3f}", div=f"{v['val_diversity']:.2f}",
-                                energy=f"{v['val_energy_ratio']:.2f}")
-            losses.write(row)
+        matcher = _matcher(args.matcher) if not args.tiny or args.matcher else None
+        validation = {"emb": emb, "ds": ds, "matcher": matcher}
+        info["stage2_best_score"] = run_stage2(ae, train, val, sched, args, run, amp, losses, t_start, validation,
+                                               real_group_distance)
     info["wall_s_this_invocation"] = round(time.perf_counter() - t_start, 1)
     (run / f"train_info_stage{args.stage}.json").write_text(json.dumps(info, indent=1))
     if args.export:
@@ -398,7 +593,7 @@ def main(argv=None) -> int:
     return 0
 
 
-def export(run: Path, out: Path, cfg: T2AConfig, emb: WordEmbedding, info: dict, device="cpu") -> None:
+def export(run: Path, out: Path, cfg: T2AConfig, emb, info: dict, device="cpu") -> None:
     """Write ``out/t2a_baseline`` (stage 1's best) and ``out/t2a_gan`` (stage 2's best)."""
     ae = Autoencoder(cfg).to(device)
     s1_best = run / "stage1_best.pt"
@@ -414,7 +609,7 @@ def export(run: Path, out: Path, cfg: T2AConfig, emb: WordEmbedding, info: dict,
             ae.G.load_state_dict(ck2["G"])
             save_model_dir(out / "t2a_gan", cfg, ae.E, ae.G, emb, "gan",
                            {**info, "stage1_epoch": ck["epoch"], "stage2_epoch": ck2["epoch"],
-                            **{k: ck2[k] for k in ("val_diversity", "val_energy_ratio", "score")}})
+                            **{k: ck2[k] for k in ck2 if k.startswith("val_") or k == "score"}})
             log.info("exported %s", out / "t2a_gan")
 
 

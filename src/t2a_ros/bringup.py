@@ -1,7 +1,7 @@
 """Bring-up: the suite's three nodes, each in its own process, with one command.
 
     python -m t2a_ros.bringup [--gui] [--real-time | --no-real-time] [--domain-id N]
-                              [--open-discovery] [--model gan|baseline|FOLDER] [--seed N]
+                              [--open-discovery] [--model gan|baseline|nearest|FOLDER] [--seed N]
 
 Starts ``python -m t2a_ros.bridge_node``, ``python -m t2a_ros.retarget_node`` and
 ``python -m t2a_ros.language_node`` as child processes. They are ordinary ROS 2 nodes that
@@ -284,7 +284,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for the nodes (default: inherited)")
     ap.add_argument("--open-discovery", action="store_true",
                     help="discover peers on the subnet (default: this machine only)")
-    ap.add_argument("--model", default=None, help="language model: gan (default), baseline or a model folder")
+    ap.add_argument("--model", default=None, help="language model: gan (default), baseline, nearest (the caption lookup; needs $T2A_DATA) or a model folder")
     ap.add_argument("--seed", type=int, default=None, help="language node seed (default -1: fresh noise)")
     ap.add_argument("--stop-timeout", type=float, default=10.0,
                     help="seconds a node gets to exit on SIGINT before SIGTERM/SIGKILL (default 10)")

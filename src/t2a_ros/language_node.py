@@ -66,7 +66,7 @@ def skeleton_markers(joints: np.ndarray, stamp, frame_id: str = "base", spacing:
 class LanguageNode(Node):
     def __init__(self):
         super().__init__("t2a_language")
-        self.declare_parameter("model", "gan")  # 'gan', 'baseline' or a model folder
+        self.declare_parameter("model", "gan")  # 'gan', 'baseline', 'nearest' (needs $T2A_DATA) or a model folder
         self.declare_parameter("seed", -1)  # -1: a fresh z every request
         self.declare_parameter("num_samples", 1)  # sample 0 is executed; all are drawn on /t2a/skeleton
         self.status = StatusReporter(self)
@@ -78,7 +78,7 @@ class LanguageNode(Node):
         try:
             t0 = time.perf_counter()
             self.model = Text2Action.load(model)
-            self.model.generate("a person waves qzx", 1, seed=0)  # warm-up, with an OOV word: imports gensim now
+            self.model.generate("a person waves qzx", 1, seed=0)  # warm-up, with an unknown word
         except (ModelFileError, ValueError, OSError, RuntimeError) as exc:
             self.get_logger().fatal(f"cannot load the text-to-action model {model!r}: {exc}")
             raise SystemExit(2)
@@ -123,9 +123,11 @@ class LanguageNode(Node):
         self.frame = 0
         self.animate()
         extra = {"oov": ",".join(res.oov[0]), "generation_ms": f"{ms:.1f}", "samples": n, "model": self.model.kind}
-        note = f" (words embedded from sub-words: {', '.join(res.oov[0])})" if res.oov[0] else ""
+        unknown = res.oov[0]
+        note = f"; words in no vocabulary, left out: {', '.join(unknown)}" if unknown else ""
         self.status.report("generated", f"generated {res.actions.shape[1]} frames in {ms:.1f} ms{note}",
-                           sentence=sentence, **extra)
+                           sentence=sentence, level=DiagnosticStatus.WARN if unknown else DiagnosticStatus.OK,
+                           **extra)
 
     def animate(self) -> None:
         if self.animation is None:
