@@ -70,19 +70,28 @@ def test_gan_motion_energy_close_to_real_on_test_groups(gan, baseline, real_data
 FIGURE = {"drink": "a woman drinks a coffee", "wave": "a man is waving his hand", "throw": "a man is throwing a ball",
           "dance": "a girl is dancing to the hip hop beat", "cook": "a chef is cooking in the kitchen",
           "exercise": "a man is doing exercise"}
+#: sentences (none of them a caption of the dataset) whose action is plain to see in the data
+CONTRASTS = {"violin": "a man plays the violin", "weights": "a man lifts weights in the gym",
+             "teeth": "a woman brushes her teeth", "dance": FIGURE["dance"], "cook": FIGURE["cook"],
+             "phone": "a man is talking on the phone"}
 
 
-def test_gan_actions_follow_the_sentence(gan):
-    """What a reader sees in the figure, measured over 32 samples of each sentence: drinking brings
-    a hand nearer the head than cooking does, waving raises a hand above the shoulder (cooking does
-    not), dancing moves more than cooking."""
-    acts = {k: gan.generate(s, num_samples=32, seed=0) for k, s in FIGURE.items()}
+def _figures(gan, sentences):
+    acts = {k: gan.generate(s, num_samples=32, seed=0) for k, s in sentences.items()}
     head = {k: float(np.median(metrics.hand_to_head(a))) for k, a in acts.items()}
     raise_ = {k: float(np.median(metrics.hand_raise(a))) for k, a in acts.items()}
     energy = {k: metrics.motion_energy(a) for k, a in acts.items()}
-    assert head["drink"] < head["cook"] - 0.2, head
-    assert raise_["wave"] > 0.0 > raise_["cook"], raise_
-    assert energy["dance"] > 1.3 * energy["cook"], energy
+    return head, raise_, energy
+
+
+def test_gan_actions_follow_the_sentence(gan):
+    """What a reader sees, measured over 32 samples of each sentence: playing the violin and
+    dancing raise a hand above the shoulder, cooking and phoning do not; lifting weights and
+    brushing teeth bring a hand nearer the head than cooking; dancing moves more than cooking."""
+    head, raise_, energy = _figures(gan, CONTRASTS)
+    assert min(raise_["violin"], raise_["dance"]) > 0.0 > max(raise_["cook"], raise_["phone"]), raise_
+    assert max(head["weights"], head["teeth"]) < head["cook"] - 0.3, head
+    assert energy["dance"] > 1.5 * energy["cook"], energy
 
 
 def test_gan_samples_change_with_the_sentence_more_than_with_z(gan):

@@ -1,13 +1,18 @@
-"""Word embeddings e_t = V w_t (paper Sec. III-A), pretrained on the dataset's own captions.
+"""Word embeddings e_t = V w_t (paper Sec. III-A).
 
-V is trained with gensim's FastText (a word2vec skip-gram model with sub-word n-grams)
-on the **training split's** captions, and stored as plain arrays (safetensors + JSON), so
-loading it runs no pickled code.
+Two kinds, one interface (``embed(sentence) -> (vectors, tokens, unknown tokens)``, ``dim``,
+``word_vector``, ``tensors``/``meta`` for model folders):
 
-Out-of-vocabulary policy: a word not seen in training is embedded from its character
-n-grams (3 to 6 characters, FastText's hashing), exactly as gensim does; such words are
-reported to the caller as ``oov``. A sentence is refused only when it has no word at all
-after tokenisation (see :func:`t2a_model.data.tokenize`).
+* :class:`PretrainedEmbedding`: pretrained GloVe 6B 50-d vectors (the paper used pretrained
+  word2vec), centred and scaled on the training captions. The GAN and the baseline use it, so
+  a held-out sentence shares meaning with training ones ("sips" lies near "drinks"). A word in
+  no vocabulary is left out and reported; a sentence with no known word has no embedding.
+* :class:`WordEmbedding`: gensim FastText (skip-gram with sub-word n-grams) trained on the
+  training split's captions. The evaluation's matcher (:mod:`t2a_model.matching`) keeps its own,
+  so that the yardstick shares nothing with the GAN it judges. Words not seen in training are
+  embedded from their character n-grams (3 to 6 characters, FastText's hashing), as gensim does.
+
+Both are stored as plain arrays and JSON (no pickled code).
 """
 
 from __future__ import annotations

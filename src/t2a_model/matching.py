@@ -218,7 +218,8 @@ class Matcher:
             m.motion.load_state_dict({k[7:]: v for k, v in t.items() if k.startswith("motion.")})
         except Exception as exc:  # json, safetensors and torch each raise their own types
             raise RuntimeError(f"matcher folder {path} is not usable: {type(exc).__name__}: {exc}") from None
-        m.text.eval(), m.motion.eval()
+        m.text.eval()
+        m.motion.eval()
         return m
 
 
@@ -277,7 +278,8 @@ class _Split:
 @torch.no_grad()
 def validate(matcher: Matcher, split: _Split, seed: int = 0) -> dict:
     """Full-set InfoNCE (one fixed caption per clip) and R-precision of all real pairs."""
-    matcher.text.eval(), matcher.motion.eval()
+    matcher.text.eval()
+    matcher.motion.eval()
     rng = np.random.default_rng(seed)
     ci = np.arange(len(split.clips))
     si = np.array([caps[rng.integers(len(caps))] for caps in split.captions])
@@ -289,7 +291,8 @@ def validate(matcher: Matcher, split: _Split, seed: int = 0) -> dict:
     from .evaluate import r_precision
 
     rp = r_precision(mf[clip_i], tf, sent_i, draw_distractors(sent_i, split.groups_of, rng))
-    matcher.text.train(), matcher.motion.train()
+    matcher.text.train()
+    matcher.motion.train()
     return {"val_loss": loss, **{f"val_{k}": v for k, v in rp.items()}}
 
 
@@ -328,7 +331,8 @@ def train_matcher(train_clips, val_clips, cfg: MatcherConfig = MatcherConfig(), 
     log.info("embedding ready after %.1f s; %d train clips, %d val clips", time.perf_counter() - t0,
              len(train_clips), len(val_clips))
     for epoch in range(1, epochs + 1):
-        m.text.train(), m.motion.train()
+        m.text.train()
+        m.motion.train()
         ci = rng.permutation(len(tr.clips))
         si = np.array([tr.captions[c][rng.integers(len(tr.captions[c]))] for c in ci])
         tot = cnt = 0.0
@@ -358,7 +362,8 @@ def train_matcher(train_clips, val_clips, cfg: MatcherConfig = MatcherConfig(), 
             break
     m.text.load_state_dict(best_state[0])
     m.motion.load_state_dict(best_state[1])
-    m.text.eval(), m.motion.eval()
+    m.text.eval()
+    m.motion.eval()
     m.meta = {"best": best_state[2], "epochs_run": len(history), "train_seconds": round(time.perf_counter() - t0, 1),
               "seed": seed, "batch": batch, "lr": lr, "weight_decay": weight_decay, "train_clips": len(train_clips), "val_clips": len(val_clips)}
     return m, history

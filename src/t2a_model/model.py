@@ -21,7 +21,7 @@ import torch.nn.functional as F
 
 @dataclass
 class T2AConfig:
-    n_e: int = 64  #: word-embedding size (V from FastText)
+    n_e: int = 50  #: word-embedding size (GloVe 6B 50-d; the paper does not state its word2vec size)
     n_e_proj: int = 128  #: size of e'_t = W_e' e_t + b_e' (Eq. 2)
     n: int = 256  #: LSTM hidden size of E, G and D
     n_x: int = 24  #: pose vector size
@@ -164,9 +164,10 @@ class Discriminator(nn.Module):
     of z; D = sigma(W_d d_To + b_d). Returns the logit (apply sigmoid for D).
 
     Beside the paper's real/fake output, :meth:`match` scores how well actions fit sentences
-    in contrastive form (our addition, see models/MODEL_CARD.md): the same cell run over the
-    action with no sentence (c_t = 0) gives an action vector, the mean of E's states a sentence
-    vector, and their cosine is the score, so one batch scores every action against every sentence.
+    in contrastive form (our addition, see models/MODEL_CARD.md): an LSTM over the action (its
+    own, so that the real/fake cell is not taken over by the matching task) gives an action
+    vector, the mean of E's states a sentence vector, and their cosine is the score, so one
+    batch scores every action against every sentence.
     """
 
     def __init__(self, cfg: T2AConfig, n_match: int = 128):
@@ -175,20 +176,16 @@ class Discriminator(nn.Module):
         self.attention = Attention(cfg.n, cfg.n, cfg.n)
         self.cell = GeneratorCell(cfg.n_x, cfg.n, 0, cfg.n_x_proj, cfg.n)
         self.W_d = nn.Linear(cfg.n, 1)
+        self.match_lstm = nn.LSTM(cfg.n_x, cfg.n, batch_first=True)
         self.match_x = nn.Linear(cfg.n, n_match, bias=False)
         self.match_t = nn.Sequential(nn.Linear(cfg.n, cfg.n), nn.Tanh(), nn.Linear(cfg.n, n_match, bias=False))
 
     def match(self, x: torch.Tensor, h: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Unit action vectors (B_x, n_match) of x (B_x, T_o, n_x) and sentence vectors (B_h, n_match)."""
-        B, n = x.shape[0], self.cfg.n
-        d = x.new_zeros(B, n)
-        C = x.new_zeros(B, n)
-        c = x.new_zeros(B, n)
-        for t in range(x.shape[1]):
-            d, C = self.cell(x[:, t], c, None, d, C)
+        _, (d, _) = self.match_lstm(x)
         m = mask.to(h.dtype)[..., None]
         t_vec = self.match_t((h * m).sum(1) / m.sum(1).clamp_min(1))
-        return F.normalize(self.match_x(d), dim=-1), F.normalize(t_vec, dim=-1)
+        return F.normalize(self.match_x(d[-1]), dim=-1), F.normalize(t_vec, dim=-1)
 
     def forward(self, x: torch.Tensor, h: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """x (B, T_o, n_x), h (B, T_i, n), mask (B, T_i) -> logits (B,)."""

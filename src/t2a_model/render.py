@@ -90,15 +90,18 @@ def render_png(rows: Sequence[tuple[str, np.ndarray]], out, title: str = "", fra
     T = min(len(a) for _, a in rows)
     frames = [f for f in frames if f < T]
     uv, depth = project(np.stack([pose_to_joints(a[:T]) for _, a in rows]), azim, elev)  # (R, T, 8, 2)
-    xlim, ylim = _limits(uv[:, frames])
-    fig, axes = plt.subplots(len(rows), len(frames), figsize=(1.35 * len(frames) + 1.6, 1.7 * len(rows) + 0.5),
+    # each row centred on its own shown poses, one scale for all rows (so sizes and motions compare)
+    shown = uv[:, frames]
+    lo, hi = shown.min(axis=(1, 2)), shown.max(axis=(1, 2))  # (R, 2)
+    centre, half = (lo + hi) / 2, float(((hi - lo).max(axis=1) / 2).max()) + 0.25
+    fig, axes = plt.subplots(len(rows), len(frames), figsize=(1.35 * len(frames) + 1.6, 1.5 * len(rows) + 0.6),
                              squeeze=False)
     for r, (label, _) in enumerate(rows):
         for c, f in enumerate(frames):
             ax = axes[r, c]
             _draw(ax, uv[r, f], depth[r, f])
-            ax.set_xlim(*xlim)
-            ax.set_ylim(*ylim)
+            ax.set_xlim(centre[r, 0] - half, centre[r, 0] + half)
+            ax.set_ylim(centre[r, 1] - half, centre[r, 1] + half)
             ax.set_aspect("equal")
             ax.set_xticks([])
             ax.set_yticks([])
@@ -107,9 +110,10 @@ def render_png(rows: Sequence[tuple[str, np.ndarray]], out, title: str = "", fra
             if r == 0:
                 ax.set_title(f"{f / FPS:.1f} s", fontsize=9)
         axes[r, 0].set_ylabel(_wrap(label), fontsize=8, rotation=0, ha="right", va="center", labelpad=6)
+    top = 1.0 - 0.45 / fig.get_figheight() if title else 1.0
     if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+        fig.suptitle(title, fontsize=10, y=0.998)
+    fig.tight_layout(rect=(0, 0, 1, top))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)

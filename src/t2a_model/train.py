@@ -38,6 +38,7 @@ import torch.nn.functional as F
 from .checkpoint import save_model_dir
 from .data import DatasetError, load_dataset
 from .embedding import PretrainedEmbedding
+from .sample import pad_batch
 from .model import (sample_z, Autoencoder, Discriminator, T2AConfig, autoencoder_loss,
                     discriminator_loss, generator_loss, matching_loss)
 from . import metrics
@@ -51,8 +52,11 @@ SCHEDULES = {
     "paper": dict(epochs1=250, epochs2=400, batch=32, lr1=5e-5, lr_d=2e-6, lr_g=2e-6, pairs="all", beta1_2=0.9,
                   amp="none", z_rho=0.0, cls=0.0, rec=0.0, adv=1.0, k=1, rec_mode="best", match=0.0, match_g=0.0),
     # ~1/100 of the paper's optimiser steps, so larger learning rates; D faster than G (two time-scale updates).
-    "cpu": dict(epochs1=30, epochs2=60, batch=64, lr1=1e-3, lr_d=1e-3, lr_g=5e-4, pairs="clip", beta1_2=0.5,
-                amp="bf16", z_rho=0.9, cls=1.0, rec=1.0, adv=0.1, k=4, rec_mode="best", match=1.0, match_g=0.3),
+    "cpu": dict(epochs1=30, epochs2=130, batch=64, lr1=1e-3, lr_d=1e-3, lr_g=1e-3, pairs="clip", beta1_2=0.5,
+                amp="bf16", z_rho=0.9, cls=0.0, rec=0.1, adv=1.0, k=4, rec_mode="best", match=1.0, match_g=1.0,
+                # from stage-2 epoch 40 on: a stronger pull to the data, a weaker matching term and a slower G
+                # (with the first settings alone motion energy overshot the data's: 1.3 x at epoch 35, 2.2 x at 40)
+                settle=(dict(start=40, rec=0.5, match_g=0.5, lr_g=3e-4), dict(start=100, lr_g=1e-4))),
 }
 CSV_FIELDS = ["stage", "epoch", "wall_s", "loss", "loss_x", "loss_e", "val_loss", "val_loss_x", "val_loss_e",
               "d_loss", "g_loss", "rec_loss", "d_real", "d_fake", "d_wrong", "match_g", "match_d", "val_d_loss", "val_g_loss",
@@ -68,11 +72,7 @@ class Corpus:
         index = {s: i for i, s in enumerate(sentences)}
         embs = [emb.embed(s)[0][:max_words] for s in sentences]
         keep = [len(e) > 0 for e in embs]
-        L = max(len(e) for e in embs)
-        E = np.zeros((len(sentences), L, emb.dim), np.float32)
-        for i, e in enumerate(embs):
-            E[i, :len(e)] = e
-        self.e = torch.from_numpy(E).to(device)
+        self.e = torch.from_numpy(pad_batch(embs, emb.dim)[0]).to(device)
         self.lengths = torch.tensor([len(e) for e in embs], device=device)
         self.actions = torch.from_numpy(np.stack([c.action for c in clips])).to(device)
         self.groups = torch.tensor([c.group for c in clips], device=device)
@@ -206,7 +206,6 @@ class _InTraining:
     @torch.no_grad()
     def generate(self, sentences, num_samples: int = 1, seed: int | None = None) -> np.ndarray:
         from .pose import normalize_pose
-        from .sample import pad_batch
 
         e, mask = pad_batch([self.emb.embed(s)[0][:self.G.cfg.max_words] for s in sentences], self.emb.dim)
         dev = self.G.x0.device
@@ -223,7 +222,8 @@ def validate_stage2(E, G, D, corpus: Corpus, seed: int, emb=None, ds=None, match
                     num_samples: int = 4, max_sentences: int = 96) -> dict:
     """Val D/G losses and raw-action figures; with a matcher, the evaluator's FID, R-precision
     top-3 and multimodality of G on the val split (``num_samples`` per caption)."""
-    G.eval(), D.eval()
+    G.eval()
+    D.eval()
     gen = torch.Generator(device="cpu").manual_seed(seed)
     pairs = corpus.pairs[np.random.default_rng(seed).permutation(len(corpus.pairs))[:512]]
     x, e, mask = corpus.batch(pairs)
@@ -249,7 +249,8 @@ def validate_stage2(E, G, D, corpus: Corpus, seed: int, emb=None, ds=None, match
                            fid_repeats=4)["gan"]
         out.update(val_fid=r["fid"], val_top3=r["r_precision_top3"], val_multimodality=r["multimodality"],
                    val_energy_ratio=r["motion_energy_ratio"])
-    G.train(), D.train()
+    G.train()
+    D.train()
     return out
 
 
@@ -459,6 +460,16 @@ def run_stage1(ae, train: Corpus, val: Corpus, sched: dict, args, run: Path, amp
     return best
 
 
+def epoch_settings(sched: dict, epoch: int) -> dict:
+    """The stage-2 settings of one epoch (0-based): the schedule's, updated by each of its
+    ``settle`` phases whose ``start`` epoch has been reached, in order."""
+    out = dict(sched)
+    for phase in sched.get("settle") or ():
+        if epoch >= phase["start"]:
+            out.update({k: v for k, v in phase.items() if k != "start"})
+    return out
+
+
 def run_stage2(ae, train: Corpus, val: Corpus, sched: dict, args, run: Path, amp, losses: LossLog, t_start,
                validation: dict, real_group_distance: float) -> float:
     """Stage 2 (Algorithm 1): E frozen, G from stage 1's decoder, D new; keeps the best on val."""
@@ -478,13 +489,18 @@ def run_stage2(ae, train: Corpus, val: Corpus, sched: dict, args, run: Path, amp
         log.info("stage 2: resumed at epoch %d", start)
     bar = tqdm(range(start, sched["epochs2"]), desc="stage 2", initial=start, total=sched["epochs2"], mininterval=5)
     for epoch in bar:
+        step_sched = epoch_settings(sched, epoch)
+        for group in opt_g.param_groups:
+            group["lr"] = step_sched["lr_g"]
+        for group in opt_d.param_groups:
+            group["lr"] = step_sched["lr_d"]
         rng = np.random.default_rng((args.seed, 2, epoch))
         torch.manual_seed(args.seed * 100003 + 7919 + epoch)
         tot, n = np.zeros(8), 0
         for b in _batches(train.epoch_pairs(sched["pairs"], rng), sched["batch"]):
             if len(b) < 2:
                 continue
-            tot += stage2_step(E, G, D, opt_d, opt_g, train, b, sched, amp, rng) * len(b)
+            tot += stage2_step(E, G, D, opt_d, opt_g, train, b, step_sched, amp, rng) * len(b)
             n += len(b)
         tot /= n
         row = {"stage": 2, "epoch": epoch + 1, "wall_s": round(time.perf_counter() - t_start, 1),
