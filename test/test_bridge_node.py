@@ -170,6 +170,12 @@ REJECTIONS = [
     ("over the limit", ["right_s0", "right_e1"], [(1.0, [0.1, 2.8], [])], "right_e1"),
     ("under the limit", ["left_s1"], [(1.0, [-2.5], [])], "outside its URDF limits"),
     ("no points", ["right_s0"], [], "no points"),
+    # finite but absurd: 1e308 rad/s overflowed the Hermite evaluation into NaN joint states
+    ("huge velocity", ["right_w2"], [(0.5, [0.1], [0.0]), (1.0, [0.2], [1e308]), (1.5, [0.3], [0.0])],
+     "velocity of right_w2 at point 1 is 1e+308, above its URDF limit 4"),
+    ("velocity over the limit", ["right_s0"], [(1.0, [0.1], [0.0]), (2.0, [0.2], [1e6]), (3.0, [0.3], [0.0])],
+     "above its URDF limit 1.5"),
+    ("timing too fast", ["right_s0"], [(0.5, [0.1], []), (0.51, [1.0], [])], "moves right_s0 at up to 90"),
 ]
 
 
@@ -187,6 +193,7 @@ def test_every_invalid_trajectory_is_rejected_and_robot_holds(ros_node, launch):
     assert proc.alive(), proc.output()
     assert not any(s["stage"] in ("executing", "done") for s in probe.status), probe.status
     after = probe.positions()
+    assert all(math.isfinite(x) for _, m in probe.states for x in (*m.position, *m.velocity, *m.effort))
     drift = max(abs(after[n] - before[n]) for n in before)
     assert drift < 1e-3, f"robot moved by {drift:.4f} after rejected trajectories"
     assert "trajectory rejected" in proc.output()

@@ -54,6 +54,13 @@ def traj(names, q, t, v=None):
     (["r_gripper_l_finger_joint"], [[0.05]], None, [1.0], "r_gripper_l_finger_joint"),
     (["right_s0"], [], None, [], "no points"),
     ([], [[]], None, [1.0], "names no joints"),
+    (["right_w2"], [[0.1], [0.2], [0.3]], [[0.0], [1e308], [0.0]], [0.5, 1.0, 1.5],
+     "velocity of right_w2 at point 1 is 1e+308, above its URDF limit 4 (rad/s)"),
+    (["right_s0"], [[0.1], [0.2]], [[0.0], [-1.6]], [1.0, 2.0], "right_s0 at point 1 is -1.6, above its URDF limit 1.5"),
+    (["right_s0"], [[0.1], [1.0]], None, [0.5, 0.51], "from point 0 (0.5 s) to point 1 (0.51 s) moves right_s0 at up to 90"),
+    # within the limit at both knots, but the cubic between them overshoots it (peak 3.75 rad/s)
+    (["right_s0"], [[0.0], [1.5]], [[1.5], [1.5]], [0.0, 0.5], "moves right_s0 at up to"),
+    (["r_gripper_l_finger_joint"], [[0.0], [0.02]], None, [0.0, 0.001], "above its URDF limit 5 (m/s)"),
 ])
 def test_validation_rejects_with_a_clear_message(names, pos, vel, times, words):
     with pytest.raises(TrajectoryError) as exc:
@@ -68,6 +75,9 @@ def test_validation_accepts_and_normalises():
     assert t.positions.shape == (2, 2) and t.velocities.size == 0
     t = validate_trajectory(["right_s0"], [[LIMITS.upper[LIMITS.index("right_s0")]]], [[0.0]], [0.2])
     assert t.velocities.shape == (1, 1)
+    # exactly at the velocity limit, at a knot and as a straight segment's speed: accepted
+    validate_trajectory(["right_s0"], [[0.0], [0.75]], [[0.0], [1.5]], [0.0, 1.0])
+    validate_trajectory(["right_s0"], [[0.0], [1.5]], None, [0.0, 1.0])
 
 
 def test_invalid_trajectory_changes_nothing(fresh):

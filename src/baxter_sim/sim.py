@@ -36,6 +36,7 @@ import numpy as np
 import pybullet as p
 
 from .robot import JointLimits, arm_joint_names, joint_limits
+from .timescale import segment_peaks
 from .trajectory import Trajectory
 from .urdf import resolved_urdf_path
 
@@ -66,6 +67,10 @@ class TrajectoryError(ValueError):
 # --------------------------------------------------------------------------- validation
 
 
+#: relative slack on the URDF velocity limits in :func:`validate_trajectory` (rounding in messages)
+VELOCITY_TOLERANCE = 1e-6
+
+
 def validate_trajectory(joint_names: Sequence[str], positions, velocities, times,
                         limits: JointLimits | None = None, info: dict | None = None) -> Trajectory:
     """Check a trajectory against Baxter's joints and limits; return it as a :class:`Trajectory`.
@@ -74,7 +79,10 @@ def validate_trajectory(joint_names: Sequence[str], positions, velocities, times
     empty / None (not given: linear interpolation), ``times``: N ``time_from_start`` values
     in seconds, strictly increasing and >= 0. Raises :class:`TrajectoryError` on unknown or
     duplicate joint names, arrays of mismatched length, non-increasing or negative times,
-    NaN or inf, and positions outside the URDF limits.
+    NaN or inf, positions outside the URDF limits, given velocities above the URDF velocity
+    limits, and timing that makes a joint move faster than its limit between two points (the
+    exact peak of the cubic Hermite through the given velocities, or of the straight line
+    without them), like a controller's safety layer.
     """
     limits = limits or joint_limits()
     names = tuple(str(n) for n in joint_names)
@@ -124,6 +132,25 @@ def validate_trajectory(joint_names: Sequence[str], positions, velocities, times
             f"position of {names[j]} at point {k} is {pos[k, j]:.6g}, outside its URDF limits "
             f"[{sub.lower[j]:.6g}, {sub.upper[j]:.6g}]"
         )
+    vmax = sub.velocity * (1.0 + VELOCITY_TOLERANCE)
+    if vel is not None and np.any(np.abs(vel) > vmax):
+        k, j = np.argwhere(np.abs(vel) > vmax)[0]
+        raise TrajectoryError(
+            f"velocity of {names[j]} at point {k} is {vel[k, j]:.6g}, above its URDF limit {sub.velocity[j]:.6g} "
+            f"({'m/s' if 'finger' in names[j] else 'rad/s'})"
+        )
+    if N >= 2:
+        h = np.diff(times_a)
+        with np.errstate(over="ignore", invalid="ignore"):
+            peak = (segment_peaks(pos, vel, h)[0] if vel is not None else np.abs(np.diff(pos, axis=0)) / h[:, None])
+        fast = ~(peak <= vmax)  # NaN (an overflow) counts as too fast
+        if fast.any():
+            k, j = np.argwhere(fast)[0]
+            raise TrajectoryError(
+                f"the timing from point {k} ({times_a[k]:.6g} s) to point {k + 1} ({times_a[k + 1]:.6g} s) moves "
+                f"{names[j]} at up to {peak[k, j]:.6g}, above its URDF limit {sub.velocity[j]:.6g} "
+                f"({'m/s' if 'finger' in names[j] else 'rad/s'})"
+            )
     return Trajectory(names, pos, vel if vel is not None else np.zeros((0, J)), times_a, dict(info or {}))
 
 
