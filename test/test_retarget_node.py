@@ -117,3 +117,44 @@ def test_node_rejects_bad_input_and_stays_alive(node_io):
     pose_pub.publish(pose_sequence_to_msg(_poses(5)))
     assert spin_until(node, lambda: got["traj"] and len(got["status"]) > len(cases), 20), proc.output()
     assert got["status"][-1]["stage"] == "retargeted"
+
+
+@pytest.mark.parametrize("param, words", [
+    ("velocity_safety:=10.0", "velocity_safety out of range"), ("velocity_safety:=nan", "velocity_safety out of range"),
+    ("velocity_safety:=0.0", "velocity_safety out of range"), ("acceleration_limit:=-1.0", "acceleration_limit out of range"),
+    ("acceleration_limit:=1000.0", "acceleration_limit out of range"),
+])
+def test_out_of_range_parameters_stop_the_node_with_a_message(launch, param, words):
+    proc = launch("t2a_ros.retarget_node", "--ros-args", "-p", param)
+    assert proc.proc.wait(60) == 2
+    out = proc.output()
+    assert "bad parameter" in out and words in out and "Traceback" not in out, out
+
+
+def test_parameters_set_at_run_time_take_effect_or_are_refused(node_io):
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    node, proc, pose_pub, state_pub, got = node_io
+    client = AsyncParameterClient(node, "t2a_retarget")
+    assert client.wait_for_services(10.0)
+
+    def set_(name, value):
+        fut = client.set_parameters([Parameter(name, value=value)])
+        assert spin_until(node, fut.done, 10)
+        return fut.result().results[0]
+
+    for name, value in (("velocity_safety", 10.0), ("velocity_safety", math.nan), ("acceleration_limit", 1000.0),
+                        ("velocity_safety", -1.0)):
+        res = set_(name, value)
+        assert not res.successful and "out of range" in res.reason, (name, value, res.reason)
+    assert set_("velocity_safety", 0.5).successful
+    assert set_("acceleration_limit", 2.0).successful
+    pose_pub.publish(pose_sequence_to_msg(_poses(6)))
+    assert spin_until(node, lambda: got["traj"], 20), proc.output()
+    traj = msg_to_trajectory(got["traj"][-1])
+    lim = load_baxter(with_collision=False).limits.subset(ARM_JOINTS)
+    vp, ap = segment_peaks(traj.positions, traj.velocities, np.diff(traj.times))
+    assert np.all(vp <= 0.5 * lim.velocity * (1 + 1e-6)), (vp.max(0) / lim.velocity).max()
+    assert np.all(ap <= 2.0 * (1 + 1e-6))
+    assert proc.alive() and "time scaling now uses velocity_safety 0.5" in proc.output()

@@ -32,7 +32,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -49,6 +49,25 @@ NOMINAL_FRAME_DT = 0.1  #: s, the paper's 10 frames per second
 
 #: rows of the (8, 3) pose layout holding each robot bone: (arm, bone) -> row
 _BONE_ROWS = ((3, 4), (6, 7))  # right: v3 upper arm, v4 forearm; left: v6, v7
+
+
+#: allowed ranges of the time-scaling limits (closed intervals); a fraction above 1 would command
+#: more than the URDF velocity limit
+VELOCITY_SAFETY_RANGE = (0.05, 1.0)  #: fraction of each joint's URDF velocity limit
+ACCELERATION_LIMIT_RANGE = (0.1, 20.0)  #: rad/s^2
+
+
+def check_limits(velocity_safety, acceleration_limit) -> tuple[float, np.ndarray]:
+    """(velocity_safety, acceleration limits (14,) rad/s^2), or ValueError naming the bad value and its range."""
+    lo, hi = VELOCITY_SAFETY_RANGE
+    vs = float(velocity_safety)
+    if not lo <= vs <= hi:  # also false for NaN
+        raise ValueError(f"velocity_safety must be a fraction of the URDF velocity limits from {lo} to {hi}, got {vs}")
+    lo, hi = ACCELERATION_LIMIT_RANGE
+    acc = np.broadcast_to(np.asarray(acceleration_limit, dtype=float), (len(ARM_JOINTS),))
+    if not np.all((acc >= lo) & (acc <= hi)):
+        raise ValueError(f"acceleration_limit must be from {lo} to {hi} rad/s^2, got {acceleration_limit}")
+    return vs, np.array(acc)
 
 
 @dataclass
@@ -105,11 +124,8 @@ class Retargeter:
         self.collision = SelfCollision(self.robot, self.config.collision_margin) if self.config.check_collisions else None
         lim = self.robot.limits.subset(self.joint_names)
         self.lower, self.upper = lim.lower, lim.upper  #: rad
-        self.max_velocity = lim.velocity * self.config.velocity_safety  #: rad/s used
-        acc = np.broadcast_to(np.asarray(self.config.acceleration_limit, dtype=float), (len(self.joint_names),))
-        if not np.all(np.isfinite(acc)) or np.any(acc <= 0):
-            raise ValueError(f"acceleration_limit must be positive, got {self.config.acceleration_limit}")
-        self.max_acceleration = np.array(acc)  #: rad/s^2
+        self._urdf_velocity = lim.velocity
+        self.set_limits(self.config.velocity_safety, self.config.acceleration_limit)
         self.rest_posture = self.ik.posture.copy()  #: the IK seed for a first frame (rad)
         self._elbows = [self.joint_names.index("right_e1"), self.joint_names.index("left_e1")]
         if self.config.repair_margin < self.config.collision_margin:
@@ -117,6 +133,13 @@ class Retargeter:
                              f"collision_margin ({self.config.collision_margin} m)")
         if self.collision is not None and self.collision.in_collision(self.ik.full_q(self.rest_posture)):
             raise RuntimeError("the IK rest posture is in self-collision; the repair has no safe fallback")
+
+    def set_limits(self, velocity_safety: float, acceleration_limit) -> None:
+        """Change the time-scaling limits (also between requests); ValueError, and no change, when out of range."""
+        vs, acc = check_limits(velocity_safety, acceleration_limit)
+        self.config = replace(self.config, velocity_safety=vs, acceleration_limit=acceleration_limit)
+        self.max_velocity = self._urdf_velocity * vs  #: rad/s used
+        self.max_acceleration = acc  #: rad/s^2
 
     # -- steps ----------------------------------------------------------------------------
     def solve_frames(self, poses: np.ndarray) -> tuple[np.ndarray, dict]:

@@ -17,13 +17,16 @@ import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float32MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from baxter_sim.retarget import RetargetConfig, Retargeter
+from baxter_sim.retarget import (ACCELERATION_LIMIT_RANGE, VELOCITY_SAFETY_RANGE, RetargetConfig, Retargeter,
+                                 check_limits)
 from t2a_ros.convert import msg_to_pose_sequence, trajectory_to_msg
 from t2a_ros.run import spin_node
 from t2a_ros.status import StatusReporter
@@ -36,22 +39,50 @@ RELIABLE_10 = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
+def _float_param(description: str, bounds: tuple[float, float]) -> ParameterDescriptor:
+    lo, hi = bounds
+    return ParameterDescriptor(description=f"{description} ({lo} to {hi})",
+                               floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi, step=0.0)])
+
+
 class RetargetNode(Node):
     def __init__(self):
         super().__init__("t2a_retarget")
-        self.declare_parameter("velocity_safety", 0.9)
-        self.declare_parameter("acceleration_limit", 4.0)  # rad/s^2
-        cfg = RetargetConfig(
-            velocity_safety=float(self.get_parameter("velocity_safety").value),
-            acceleration_limit=float(self.get_parameter("acceleration_limit").value),
-        )
+        # both take effect from the next request on when set at run time (``ros2 param set``);
+        # a value outside its range, or NaN, is refused with a reason, at start-up with exit code 2
+        try:
+            self.declare_parameter("velocity_safety", 0.9, _float_param(
+                "fraction of each joint's URDF velocity limit the time scaling may use", VELOCITY_SAFETY_RANGE))
+            self.declare_parameter("acceleration_limit", 4.0, _float_param(
+                "joint acceleration limit of the time scaling, rad/s^2", ACCELERATION_LIMIT_RANGE))
+            vs, acc = self.get_parameter("velocity_safety").value, self.get_parameter("acceleration_limit").value
+            check_limits(vs, acc)
+            cfg = RetargetConfig(velocity_safety=float(vs), acceleration_limit=float(acc))
+        except (InvalidParameterValueException, InvalidParameterTypeException, ValueError) as exc:
+            self.get_logger().fatal(f"bad parameter: {exc}")
+            raise SystemExit(2)
         self.retargeter = Retargeter(config=cfg)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
         self.status = StatusReporter(self)
         self.latest_state: dict[str, float] | None = None
         self.pub = self.create_publisher(JointTrajectory, TRAJECTORY_TOPIC, RELIABLE_10)
         self.create_subscription(JointState, JOINT_STATE_TOPIC, self.on_joint_state, STATE_QOS)
         self.create_subscription(Float32MultiArray, POSE_TOPIC, self.on_pose_sequence, RELIABLE_10)
         self.get_logger().info(f"ready: {POSE_TOPIC} -> {TRAJECTORY_TOPIC}")
+
+    def on_set_parameters(self, params) -> SetParametersResult:
+        values = {p.name: p.value for p in params}
+        vs = values.get("velocity_safety", self.retargeter.config.velocity_safety)
+        acc = values.get("acceleration_limit", self.retargeter.config.acceleration_limit)
+        if not set(values) & {"velocity_safety", "acceleration_limit"}:
+            return SetParametersResult(successful=True)
+        try:
+            self.retargeter.set_limits(vs, acc)
+        except (ValueError, TypeError) as exc:
+            self.get_logger().error(f"parameter change refused: {exc}")
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.get_logger().info(f"time scaling now uses velocity_safety {vs}, acceleration_limit {acc} rad/s^2")
+        return SetParametersResult(successful=True)
 
     def on_joint_state(self, msg: JointState) -> None:
         if len(msg.position) == len(msg.name):
