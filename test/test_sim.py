@@ -61,6 +61,8 @@ def traj(names, q, t, v=None):
     # within the limit at both knots, but the cubic between them overshoots it (peak 3.75 rad/s)
     (["right_s0"], [[0.0], [1.5]], [[1.5], [1.5]], [0.0, 0.5], "moves right_s0 at up to"),
     (["r_gripper_l_finger_joint"], [[0.0], [0.02]], None, [0.0, 0.001], "above its URDF limit 5 (m/s)"),
+    # head_pan's URDF limit (10000 rad/s) is not what its motor can do: 1.3 rad in 10 ms is refused
+    (["head_pan"], [[0.0], [1.3]], None, [0.0, 0.01], "above its velocity limit 2 (rad/s; the motor's cap, the URDF says 10000)"),
 ])
 def test_validation_rejects_with_a_clear_message(names, pos, vel, times, words):
     with pytest.raises(TrajectoryError) as exc:

@@ -42,6 +42,15 @@ from .urdf import resolved_urdf_path
 
 #: head_pan's URDF velocity limit is 10000 rad/s; the motor is capped at this instead.
 HEAD_PAN_MAX_VELOCITY = 2.0  # rad/s
+
+
+def velocity_limits(limits: JointLimits) -> np.ndarray:
+    """The velocity each joint may be commanded (rad/s or m/s): the URDF limits, head_pan capped."""
+    v = limits.velocity.astype(float).copy()
+    if "head_pan" in limits.names:
+        k = limits.index("head_pan")
+        v[k] = min(v[k], HEAD_PAN_MAX_VELOCITY)
+    return v
 DEFAULT_TIME_STEP = 1.0 / 1000.0  # s
 #: pybullet position-motor gains (its ``positionGain`` / ``velocityGain``), tuned for tracking.
 POSITION_GAIN = 0.5
@@ -132,13 +141,18 @@ def validate_trajectory(joint_names: Sequence[str], positions, velocities, times
             f"position of {names[j]} at point {k} is {pos[k, j]:.6g}, outside its URDF limits "
             f"[{sub.lower[j]:.6g}, {sub.upper[j]:.6g}]"
         )
-    vmax = sub.velocity * (1.0 + VELOCITY_TOLERANCE)
+    vlim = velocity_limits(sub)
+
+    def _limit(j: int) -> str:
+        unit = "m/s" if "finger" in names[j] else "rad/s"
+        if vlim[j] < sub.velocity[j]:
+            return f"its velocity limit {vlim[j]:.6g} ({unit}; the motor's cap, the URDF says {sub.velocity[j]:.6g})"
+        return f"its URDF limit {vlim[j]:.6g} ({unit})"
+
+    vmax = vlim * (1.0 + VELOCITY_TOLERANCE)
     if vel is not None and np.any(np.abs(vel) > vmax):
         k, j = np.argwhere(np.abs(vel) > vmax)[0]
-        raise TrajectoryError(
-            f"velocity of {names[j]} at point {k} is {vel[k, j]:.6g}, above its URDF limit {sub.velocity[j]:.6g} "
-            f"({'m/s' if 'finger' in names[j] else 'rad/s'})"
-        )
+        raise TrajectoryError(f"velocity of {names[j]} at point {k} is {vel[k, j]:.6g}, above {_limit(j)}")
     if N >= 2:
         h = np.diff(times_a)
         with np.errstate(over="ignore", invalid="ignore"):
@@ -148,8 +162,7 @@ def validate_trajectory(joint_names: Sequence[str], positions, velocities, times
             k, j = np.argwhere(fast)[0]
             raise TrajectoryError(
                 f"the timing from point {k} ({times_a[k]:.6g} s) to point {k + 1} ({times_a[k + 1]:.6g} s) moves "
-                f"{names[j]} at up to {peak[k, j]:.6g}, above its URDF limit {sub.velocity[j]:.6g} "
-                f"({'m/s' if 'finger' in names[j] else 'rad/s'})"
+                f"{names[j]} at up to {peak[k, j]:.6g}, above {_limit(j)}"
             )
     return Trajectory(names, pos, vel if vel is not None else np.zeros((0, J)), times_a, dict(info or {}))
 
@@ -293,8 +306,7 @@ class BaxterSim:
             self._link_names[j] = info[12].decode()
         self._bullet_idx = [by_name[n] for n in self.joint_names]
         self._effort = self.limits.effort.astype(float).copy()
-        self._max_vel = self.limits.velocity.astype(float).copy()
-        self._max_vel[self.limits.index("head_pan")] = min(self._max_vel[self.limits.index("head_pan")], HEAD_PAN_MAX_VELOCITY)
+        self._max_vel = velocity_limits(self.limits)
         n = len(self.joint_names)
         self._kp = [float(position_gain)] * n
         self._kd = [float(velocity_gain)] * n
