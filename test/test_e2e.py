@@ -299,6 +299,7 @@ def test_sentence_moves_robot_along_its_trajectory(suite):
     assert_follows(suite, t_exec, traj, window)
     if duration <= 6.0:  # a short trajectory: it must also end at its last point
         suite.wait(lambda: suite.events(t0, "baxter_bridge", "done"), 5, "done")
+        idx = [suite.names.index(n) for n in traj.joint_names]
         final = suite.states[-1][1][idx]
         assert np.max(np.abs(final - np.array(traj.points[-1].positions))) < 0.02
 

@@ -5,7 +5,6 @@ serves the caption lookup."""
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from conftest import spin_until
 
 from t2a_ros.convert import msg_to_pose_sequence

@@ -307,12 +307,15 @@ def stage2_step(E, G, D, opt_d, opt_g, corpus: Corpus, b: np.ndarray, sched: dic
     """
     B, K = len(b), int(sched["k"])
     x, e, mask = corpus.batch(b)
-    wrong = b[:, 1][rng.permutation(B)]
     dev = x.device
-    mismatch = (~corpus.describes[torch.as_tensor(b[:, 0], device=dev), torch.as_tensor(wrong, device=dev)]).float()
-    e_w, mask_w = corpus.sentence_batch(wrong)
     with torch.no_grad():
-        h, h_w = E(e), E(e_w)
+        h = E(e)
+    if sched["cls"]:  # each action under another pair's sentence; a mismatch unless it describes the action's group
+        wrong = b[:, 1][rng.permutation(B)]
+        mismatch = (~corpus.describes[torch.as_tensor(b[:, 0], device=dev), torch.as_tensor(wrong, device=dev)]).float()
+        e_w, mask_w = corpus.sentence_batch(wrong)
+        with torch.no_grad():
+            h_w = E(e_w)
     hk, mk = h.repeat_interleave(K, 0), mask.repeat_interleave(K, 0)
     z = sample_z(B * K, G.cfg, device=x.device)
     with amp():
