@@ -237,3 +237,23 @@ def test_bad_start_pose_fails_with_message(launch):
     assert not proc.alive()
     assert proc.proc.returncode == 2
     assert "unknown pose 'sitting'" in proc.output()
+
+
+def test_a_100000_point_trajectory_is_rejected_and_joint_states_keep_their_rate(ros_node, launch):
+    proc = start(launch)
+    probe = Probe(ros_node)
+    probe.wait_ready(proc)
+    n = 100_000
+    names = ["right_s0"]
+    q0 = probe.position("right_s0")
+    points = [(0.01 * (k + 1), [q0], []) for k in range(n)]
+    probe.states.clear()
+    probe.send(names, points)
+    st = probe.wait_stage("rejected", timeout=20)
+    assert f"{n} points; the limit is 10000" in st["reason"], st
+    probe.spin_for(0.5)
+    recv = np.array([t for t, _ in probe.states])
+    gaps = np.diff(recv)
+    print(f"largest joint-state gap while the 100,000-point trajectory was handled: {gaps.max() * 1e3:.0f} ms")
+    assert len(recv) > 50 and gaps.max() < 0.25, f"joint states stalled for {gaps.max():.2f} s"
+    assert proc.alive()

@@ -76,3 +76,19 @@ def test_nearest_without_the_dataset_exits_with_a_clear_message(ros_node, launch
     assert proc.proc.wait(60) == 2
     out = proc.output()
     assert "cannot load the text-to-action model 'nearest'" in out and "Traceback" not in out, out
+
+
+def test_huge_sentences_are_rejected_with_short_statuses(ros_node, launch):
+    pub, proc, got = _io(ros_node, launch, "seed:=0")
+    from std_msgs.msg import String
+
+    big = "wave " * 200_000  # 1 MB
+    for _ in range(3):
+        pub.publish(String(data=big))
+    st = _say(ros_node, pub, got, "a man waves his hand")
+    assert st[-1][2]["stage"] == "generated"
+    spin_until(ros_node, lambda: False, 0.3)
+    cut = [s for s in got["status"] if s[2]["sentence"] == big[:200]]
+    assert cut and all(s[2]["stage"] == "rejected" or "superseded" in s[1] for s in cut), cut
+    assert all(len(s[1]) + sum(len(v) for v in s[2].values()) < 2000 for s in got["status"]), "a status carries the sentence uncut"
+    assert max(len(line) for line in proc.output().splitlines()) < 2000, "a log line carries the sentence uncut"

@@ -158,3 +158,16 @@ def test_parameters_set_at_run_time_take_effect_or_are_refused(node_io):
     assert np.all(vp <= 0.5 * lim.velocity * (1 + 1e-6)), (vp.max(0) / lim.velocity).max()
     assert np.all(ap <= 2.0 * (1 + 1e-6))
     assert proc.alive() and "time scaling now uses velocity_safety 0.5" in proc.output()
+
+
+def test_too_long_pose_sequence_is_rejected_quickly(node_io):
+    import time as _time
+
+    node, proc, pose_pub, _, got = node_io
+    t0 = _time.monotonic()
+    pose_pub.publish(pose_sequence_to_msg(np.tile(_poses(7), (313, 1))[:10_000]))
+    assert spin_until(node, lambda: got["status"], 20), proc.output()
+    st = got["status"][-1]
+    assert st["stage"] == "rejected" and "10000 frames; the limit is 320" in st["reason"], st
+    assert _time.monotonic() - t0 < 3.0
+    assert got["traj"] == [] and proc.alive()

@@ -95,6 +95,10 @@ def human_bones(poses: np.ndarray) -> np.ndarray:
     return np.stack([rows[:, list(_BONE_ROWS[0])], rows[:, list(_BONE_ROWS[1])]], axis=1)
 
 
+#: most frames a pose sequence may have: 32 s at 10 frames/s (a generated action has 32)
+MAX_FRAMES = 320
+
+
 def validate_poses(poses) -> np.ndarray:
     """``poses`` as a float64 (T, 24) array, or ValueError saying what is wrong with it."""
     a = np.asarray(poses)
@@ -104,6 +108,8 @@ def validate_poses(poses) -> np.ndarray:
         raise ValueError(f"pose sequence must have shape (T, {POSE_DIM}), got {a.shape}")
     if a.shape[0] == 0:
         raise ValueError("pose sequence is empty (T = 0 frames)")
+    if a.shape[0] > MAX_FRAMES:
+        raise ValueError(f"pose sequence has {a.shape[0]} frames; the limit is {MAX_FRAMES}")
     a = a.astype(np.float64)
     bad = ~np.isfinite(a)
     if bad.any():

@@ -78,6 +78,8 @@ class TrajectoryError(ValueError):
 
 #: relative slack on the URDF velocity limits in :func:`validate_trajectory` (rounding in messages)
 VELOCITY_TOLERANCE = 1e-6
+#: most points a trajectory may have (a retargeted 3.2 s action has about 40)
+MAX_POINTS = 10_000
 
 
 def validate_trajectory(joint_names: Sequence[str], positions, velocities, times,
@@ -111,6 +113,8 @@ def validate_trajectory(joint_names: Sequence[str], positions, velocities, times
     N = len(times_a)
     if N == 0:
         raise TrajectoryError("trajectory has no points")
+    if N > MAX_POINTS:
+        raise TrajectoryError(f"trajectory has {N} points; the limit is {MAX_POINTS}")
     pos = _points(positions, N, J, "positions")
     if pos is None:
         raise TrajectoryError("every point needs positions")

@@ -38,7 +38,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
 
 from baxter_sim.robot import ARM_JOINTS
-from baxter_sim.sim import BaxterSim, RealTimeRunner, TrajectoryError, TrajectoryEvent
+from baxter_sim.sim import MAX_POINTS, BaxterSim, RealTimeRunner, TrajectoryError, TrajectoryEvent
 
 from .run import spin_node
 from .status import StatusReporter
@@ -118,6 +118,8 @@ class BridgeNode(Node):
     # -- incoming trajectories (executor thread)
     def _on_trajectory(self, msg: JointTrajectory) -> None:
         try:
+            if len(msg.points) > MAX_POINTS:  # before converting it: the conversion is the costly part
+                raise TrajectoryError(f"trajectory has {len(msg.points)} points; the limit is {MAX_POINTS}")
             names, pos, vel, times = trajectory_arrays(msg)
             traj = self.sim.validate(names, pos, vel, times)
             stamp = _seconds(msg.header.stamp)

@@ -18,6 +18,7 @@ from builtin_interfaces.msg import Duration
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from baxter_sim.retarget import MAX_FRAMES
 from baxter_sim.trajectory import Trajectory
 
 POSE_DIM = 24
@@ -51,6 +52,8 @@ def msg_to_pose_sequence(msg: Float32MultiArray) -> np.ndarray:
         raise ValueError(f"pose dimension must have size and stride {POSE_DIM}, got size {p.size}, stride {p.stride}")
     if f.size == 0:
         raise ValueError("pose sequence is empty (0 frames)")
+    if f.size > MAX_FRAMES:  # before reading the data
+        raise ValueError(f"pose sequence has {f.size} frames; the limit is {MAX_FRAMES}")
     if f.stride != f.size * POSE_DIM:
         raise ValueError(f"frame stride must be T*{POSE_DIM} = {f.size * POSE_DIM}, got {f.stride}")
     if msg.layout.data_offset != 0:

@@ -112,7 +112,7 @@ class LanguageNode(Node):
                 raise ValueError(f"parameter num_samples must be 1 to 16, is {n}")
             self.model.encode(sentence)  # validation only: names the problem before any work
         except ValueError as exc:
-            self.status.report("rejected", f"sentence rejected: {exc}", sentence=sentence[:200], reason=str(exc))
+            self.status.report("rejected", f"sentence rejected: {exc}", sentence=sentence, reason=str(exc))
             return
         self.status.report("accepted", "generating an action", sentence=sentence)
         t0 = time.perf_counter()

@@ -119,8 +119,9 @@ class Outcome:
 
 
 def _sentence_matches(value: str, sentence: str) -> bool:
-    # the language node reports rejected sentences cut to 200 characters
-    return value == sentence or (len(value) == 200 and sentence.startswith(value))
+    from t2a_ros.status import SENTENCE_SHOWN  # statuses carry a sentence's first SENTENCE_SHOWN characters
+
+    return value == sentence or (len(value) == SENTENCE_SHOWN and sentence.startswith(value))
 
 
 class SentenceFollower:

@@ -12,6 +12,8 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, DurabilityPolicy, HistoryPolicy
 
 STATUS_TOPIC = "/t2a/status"
+#: statuses and log lines carry the first this many characters of a sentence
+SENTENCE_SHOWN = 200
 STAGES = ("accepted", "generated", "retargeted", "executing", "done", "rejected")
 STATUS_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=50,
@@ -36,6 +38,7 @@ class StatusReporter:
         msg.level = level
         msg.name = self._node.get_name()
         msg.message = message
+        sentence = sentence[:SENTENCE_SHOWN]
         kv = {"sentence": sentence, "stage": stage}
         if reason or stage == "rejected":
             kv["reason"] = reason or message
