@@ -11,7 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from .pose import JOINT_NAMES, pose_to_joints
 from .pose import motion_energy as _motion_energy
+
+_J = {name: i for i, name in enumerate(JOINT_NAMES)}
 
 
 def _mean_pairwise(x: np.ndarray) -> tuple[float, int]:
@@ -57,22 +60,24 @@ def motion_energy(actions: np.ndarray) -> float:
     return _motion_energy(np.asarray(actions))
 
 
+def _joints(actions: np.ndarray) -> np.ndarray:
+    return pose_to_joints(np.asarray(actions, np.float64))
+
+
 def hand_to_head(actions: np.ndarray) -> np.ndarray:
     """(N,) closest approach of either wrist to the head over each (T, 24) action, in the
     authors' viewer's bone-length units (upper arm 0.9): drinking and eating bring it down."""
-    from .pose import pose_to_joints
-
-    j = pose_to_joints(np.asarray(actions, np.float64))
-    head = j[..., 0, :]
-    d = np.minimum(np.linalg.norm(j[..., 4, :] - head, axis=-1), np.linalg.norm(j[..., 7, :] - head, axis=-1))
+    j = _joints(actions)
+    head = j[..., _J["head"], :]
+    d = np.minimum(np.linalg.norm(j[..., _J["right_wrist"], :] - head, axis=-1),
+                   np.linalg.norm(j[..., _J["left_wrist"], :] - head, axis=-1))
     return d.min(-1)
 
 
 def hand_raise(actions: np.ndarray) -> np.ndarray:
     """(N,) highest height of either wrist above its own shoulder over each action (same units):
     positive when a hand is raised above the shoulder, as in waving."""
-    from .pose import pose_to_joints
-
-    j = pose_to_joints(np.asarray(actions, np.float64))
-    up = np.maximum(j[..., 4, 2] - j[..., 2, 2], j[..., 7, 2] - j[..., 5, 2])
+    j = _joints(actions)[..., 2]  # heights (z up)
+    up = np.maximum(j[..., _J["right_wrist"]] - j[..., _J["right_shoulder"]],
+                    j[..., _J["left_wrist"]] - j[..., _J["left_shoulder"]])
     return up.max(-1)

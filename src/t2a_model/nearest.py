@@ -6,7 +6,8 @@ model name is accepted (``Text2Action.load("nearest")``, ``--model nearest``). I
 returns (num_samples, 32, 24) actions, each one a real training clip.
 
 Similarity of a sentence to a training caption (chosen on the val split, models/MODEL_CARD.md):
-TF-IDF cosine over tokens (gensim's ``TfidfModel``, smooth idf) plus ``glove_weight`` times
+TF-IDF cosine over tokens (gensim's ``TfidfModel``, ``smartirs='ntc'``: raw term counts,
+idf log2(N / df), unit length) plus ``glove_weight`` times
 the cosine of the IDF-weighted mean GloVe vectors, so that a sentence whose words never occur
 in a caption ("a robot juggles flaming torches") still finds captions of related meaning. The
 ``k`` clips of the best captions (walking down the ranking) are the candidates; the samples
