@@ -190,9 +190,39 @@ def test_a_far_future_stamp_is_scheduled_or_beyond_the_horizon_rejected(ros_node
     assert probe.wait_stage("done", timeout=15)["outcome"] == "succeeded"
 
 
+def test_sim_time_stamps_schedule_on_the_sim_clock_and_use_sim_time_cannot_change(ros_node, launch):
+    """With sim_time:=true the stamps are sim time: one 2 s ahead of the sim clock is scheduled and runs;
+    a wall-clock stamp (1.7e9 s: taken while the sender's clock was not the sim clock) is past the
+    horizon, rejected with the reason; switching use_sim_time at run time is refused, so the clock in
+    use cannot jump under a scheduled trajectory."""
+    proc = start(launch, "sim_time:=true")
+    probe = Probe(ros_node)
+    probe.wait_ready(proc)
+    st = probe.states[-1][1].header.stamp
+    sim_now = st.sec + 1e-9 * st.nanosec
+    assert sim_now < 1e6, "joint states are not stamped with sim time"
+    q0 = probe.position("right_s0")
+    wall = ros_node.get_clock().now().nanoseconds * 1e-9
+    probe.send(["right_s0"], [(0.5, [q0 + 0.2], [])], stamp=_stamp(wall))
+    rej = probe.wait_stage("rejected", timeout=15)
+    assert re.search(r"stamped \d+\.\d+ s ahead \(t=\d+\.\d+ s\); the horizon is 60 s", rej["reason"]), rej
+    (res,) = set_params(ros_node, use_sim_time=True)
+    assert not res.successful and "cannot change at run time" in res.reason and "sim_time:=true" in res.reason, \
+        res.reason
+    probe.send(["right_s0"], [(0.5, [q0 + 0.2], [])], stamp=_stamp(sim_now + 2.0))
+    acc = probe.wait_stage("accepted", timeout=15)
+    assert re.search(r"scheduled for t=\d+\.\d+ s \(1\.\d\d s ahead\)", acc["message"]), acc
+    ex = probe.wait_stage("executing", timeout=15)
+    t_ex = probe.states[-1][1].header.stamp
+    assert t_ex.sec + 1e-9 * t_ex.nanosec >= sim_now + 1.9, "started before its sim-time stamp"
+    assert ex["trajectory"] == acc["trajectory"]
+    assert probe.wait_stage("done", timeout=15)["outcome"] == "succeeded"
+    assert abs(probe.position("right_s0") - (q0 + 0.2)) < 0.02
+
+
 @pytest.mark.parametrize("param,words", [
     ("rate:=0.5", "rate"), ("rate:=5000.0", "rate"), ("time_step:=0.5", "time_step"),
-    ("check_collisions:=3.0", "check_collisions"),
+    ("check_collisions:=3.0", "check_collisions"), ("use_sim_time:=true", "sim_time:=true"),
 ])
 def test_out_of_range_parameters_at_start_up_exit_2(launch, param, words):
     proc = start(launch, param)
@@ -222,6 +252,7 @@ def test_parameters_take_effect_at_run_time_or_are_refused(ros_node, launch):
     for name, value, words in [("gui", True, "read-only"), ("time_step", 0.002, "read-only"),
                                ("real_time", False, "read-only"), ("start_pose", "tucked", "read-only"),
                                ("rate", 5000.0, "out of range"), ("rate", math.nan, "out of range"),
+                               ("use_sim_time", True, "cannot change at run time"),
                                ("rate", "fast", "")]:
         (res,) = set_params(ros_node, **{name: value})
         assert not res.successful and words in res.reason, (name, value, res.reason)

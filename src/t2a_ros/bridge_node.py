@@ -37,6 +37,7 @@ range at start-up: exit code 2):
   gravity_compensation (bool, true) run time
   real_time (bool, true)            pace the physics to the wall clock; false: as fast as it goes; read-only
   sim_time (bool, false)            stamp messages with the sim time and publish /clock; read-only
+  use_sim_time (bool, false)        ROS's own: true only with sim_time:=true (else exit 2); refused at run time
   gui (bool, false)                 open pybullet's window; read-only
   start_pose (string "neutral" | double[19] URDF order | double[14] right then left arm); read-only
   time_step (double, 0.001, 0.0001 to 0.05)  physics step, s; read-only
@@ -44,7 +45,9 @@ range at start-up: exit code 2):
 Physics runs in its own thread (:class:`baxter_sim.runner.RealTimeRunner`), which also
 publishes the joint states between steps; the executor only handles incoming messages.
 A trajectory whose ``header.stamp`` is zero starts now; a stamp in the future (in the clock
-in use) delays the start; a stamp in the past starts it now.
+in use) delays the start; a stamp in the past starts it now. The start is fixed on the
+simulation's own clock when the trajectory arrives, so nothing that happens to a ROS clock
+later can hold it back; the clock in use cannot change while the node runs.
 """
 
 from __future__ import annotations
@@ -77,6 +80,10 @@ from .status import SentenceBook, StatusReporter
 
 #: s: a trajectory stamped farther ahead than this is rejected
 SCHEDULE_HORIZON = 60.0
+#: why the bridge refuses ``use_sim_time`` other than through ``sim_time`` (at start-up: exit 2; at run time: refused)
+USE_SIM_TIME_REASON = ("the bridge is the simulation and its clock: start it with sim_time:=true to stamp "
+                       f"messages with the sim time and publish {CLOCK_TOPIC} (use_sim_time:=true alone would "
+                       "follow a clock nobody publishes)")
 RATE_RANGE = (1.0, 1000.0)  #: Hz
 TIME_STEP_RANGE = (0.0001, 0.05)  #: s
 
@@ -120,6 +127,8 @@ class BridgeNode(Node):
             self._check_rate(rate, time_step)
             self.check_collisions = bool(self.get_parameter("check_collisions").value)
             self.sim_time = bool(self.get_parameter("sim_time").value)
+            if self.get_parameter("use_sim_time").value and not self.sim_time:
+                raise ValueError(USE_SIM_TIME_REASON)
             start_pose = self._start_pose(self.get_parameter("start_pose").value)
             self.sim = BaxterSim(gui=bool(self.get_parameter("gui").value), start_pose=start_pose, time_step=time_step,
                                  gravity_compensation=bool(self.get_parameter("gravity_compensation").value))
@@ -160,6 +169,9 @@ class BridgeNode(Node):
     def _on_set_parameters(self, params) -> SetParametersResult:
         """Run-time changes (ranges, types and read-only parameters are refused before this)."""
         values = {p.name: p.value for p in params}
+        if "use_sim_time" in values:  # the node's clock must not jump under scheduled trajectories and stamps
+            return SetParametersResult(successful=False, reason="use_sim_time cannot change at run time: "
+                                       + USE_SIM_TIME_REASON)
         try:
             if "rate" in values:
                 self._check_rate(float(values["rate"]), self.sim.time_step)
