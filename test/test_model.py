@@ -118,16 +118,23 @@ def test_resume_continues_from_checkpoint(tiny_run, tmp_path):
 
 def test_stage2_options_average_g_match_moments_and_tune_e(tiny_run, tmp_path):
     """--ema keeps G's running average (validated, kept and resumed), --fm adds the pose-moment term,
-    --lr-e fine-tunes E in stage 2 and the export carries that E."""
+    --spread the posture-spread term, --lr-e fine-tunes E in stage 2 and the export carries that E."""
     import shutil
 
     import torch
     from safetensors.torch import load_file
 
-    from t2a_model.train import pose_moment_loss
+    from t2a_model.train import pose_moment_loss, posture_spread_loss
 
     x = torch.from_numpy(np.random.default_rng(0).normal(size=(6, 32, 24)).astype(np.float32))
     assert pose_moment_loss(x, x).item() == 0.0 and pose_moment_loss(x * 1.5, x).item() > 0.0
+    # k samples of each of 2 sentences against their caption groups (3 real clips, one slot of padding)
+    fk = x[:4].view(2, 2, 32, 24)
+    group = torch.stack([torch.cat([x[:2], x[4:5], x[5:6]]), torch.cat([x[2:4], x[5:6], x[5:6]])])
+    valid = torch.tensor([[True, True, False, False], [True, True, False, False]])
+    assert posture_spread_loss(fk, group, valid).item() < 1e-10  # same clips: same spread
+    assert posture_spread_loss(fk * 0.1, group, valid).item() > 0.01  # narrower samples
+    assert posture_spread_loss(fk, group, torch.tensor([[True] + [False] * 3] * 2)).item() == 0.0  # one clip: no spread
     root, run, _ = tiny_run
     run2 = tmp_path / "run"
     shutil.copytree(run, run2)
@@ -136,7 +143,7 @@ def test_stage2_options_average_g_match_moments_and_tune_e(tiny_run, tmp_path):
     env = {**__import__("os").environ, "T2A_CACHE": str(root / "cache")}
     cmd = [sys.executable, "-m", "t2a_model.train", "--data", str(root / "data"), "--run-dir", str(run2), "--tiny",
            "--schedule", "cpu", "--epochs2", "4", "--checkpoint-every", "1", "--batch", "8", "--stage", "2",
-           "--resume", "--ema", "0.9", "--fm", "1.0", "--lr-e", "1e-3", "--export", str(tmp_path / "models")]
+           "--resume", "--ema", "0.9", "--fm", "1.0", "--spread", "1.0", "--lr-e", "1e-3", "--export", str(tmp_path / "models")]
     res = subprocess.run(cmd, capture_output=True, text=True, env=env)
     assert res.returncode == 0, res.stderr[-3000:]
     ck = torch.load(run2 / "stage2.pt", weights_only=True)

@@ -10,8 +10,14 @@ from conftest import spin_until
 
 from baxter_sim.robot import ARM_JOINTS, load_baxter
 from baxter_sim.timescale import segment_peaks
-from t2a_ros.convert import msg_to_pose_sequence, msg_to_trajectory, pose_sequence_to_msg, trajectory_to_msg
 from baxter_sim.trajectory import Trajectory
+from baxter_sim.validate import validate_trajectory
+from t2a_ros.convert import msg_to_pose_sequence, pose_sequence_to_msg, trajectory_arrays, trajectory_to_msg
+
+
+def msg_to_trajectory(msg):
+    """A received JointTrajectory checked and converted as the bridge does it."""
+    return validate_trajectory(*trajectory_arrays(msg))
 
 
 def _poses(seed=0, t=32):
@@ -36,9 +42,10 @@ def test_convert_round_trip_and_errors():
     bad.layout.dim[1].label = "x"
     with pytest.raises(ValueError, match="labels"):
         msg_to_pose_sequence(bad)
-    traj = Trajectory(("a", "b"), np.arange(6.0).reshape(3, 2), np.zeros((3, 2)), np.array([0.0, 0.5, 1.25]))
+    traj = Trajectory(("right_s0", "right_s1"), 0.1 * np.arange(6.0).reshape(3, 2), np.zeros((3, 2)),
+                      np.array([0.0, 0.5, 1.25]))
     back = msg_to_trajectory(trajectory_to_msg(traj))
-    assert back.joint_names == ("a", "b")
+    assert back.joint_names == ("right_s0", "right_s1")
     np.testing.assert_allclose(back.positions, traj.positions)
     np.testing.assert_allclose(back.times, traj.times)
 

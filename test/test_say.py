@@ -70,7 +70,7 @@ def _play(writers: Writers, sentence: str, downstream_first: bool, request: str 
     statuses of another request (another sentence in flight) in between are ignored."""
     language = [("accepted", "generating an action"), ("generated", "generated 32 frames")]
     downstream = [("t2a_retarget", "retargeted", "32 frames -> 41 points, 4.00 s (slow-down x1.25)",
-                   {"frames": 32, "duration_s": "4.000", "slowdown": "1.250", "unrepaired_frames": 0}),
+                   {"frames": 32, "duration_s": "4.000", "slowdown": "1.250"}),
                   ("baxter_bridge", "executing", "executing trajectory 7: 41 points, 4.00 s", {"trajectory": "7"})]
     other = dict(request="r0", sentence="another sentence")
     writers.report("t2a_retarget", "retargeted", "of another request", **other)

@@ -36,7 +36,7 @@ what was done, a :class:`RetargetResult`) turns (T, 24) Text2Action pose vectors
    elbows first if that path collides too), else arm by arm through a few postures of each
    arm, else through via-points found by a small seeded search (``Retargeter._blend``);
    a start within the margin first moves out of it. The previous frame is collision-free by construction,
-   so a repair cannot fail (``RetargetResult.unrepaired_frames`` is always empty).
+   so a repair cannot fail: every frame of the result is collision-free.
 4. **Time scaling** (:mod:`baxter_sim.timescale`): the nominal timing is 10 frames/s;
    segments are stretched (never below the nominal frame time) until no joint exceeds
    its URDF velocity limit times ``velocity_safety`` nor ``acceleration_limit``
@@ -199,11 +199,8 @@ class RetargetResult:
 
     trajectory: Trajectory
     slowdown: float  #: duration / nominal duration of the pose frames (>= 1)
-    segment_slowdown_max: float  #: largest stretch of one frame-to-frame segment
     uniform_factor: float  #: the time scaling's uniform stretch (baxter_sim.timescale)
     repaired_frames: list[int]  #: pose frames moved back to clear a self-collision
-    #: pose frames left colliding: always empty, a repair cannot fail (see ``Retargeter._repair``)
-    unrepaired_frames: list[int] = field(default_factory=list)
     collision_pairs: list[tuple[str, str]] = field(default_factory=list)  #: one pair per run of repaired frames
     rest_knots: list[int] = field(default_factory=list)  #: pose frames where the robot stops (``curve_deviation_check``)
     blend_route: BlendRoute = BlendRoute.NONE
@@ -745,7 +742,6 @@ class Retargeter:
         times = np.concatenate([[0.0], np.cumsum(h)])
         nominal = cfg.frame_dt * (len(q) - 1)
         res = dict(slowdown=float(times[-1] / nominal) if nominal > 0 else 1.0,
-                   segment_slowdown_max=float((h / cfg.frame_dt).max()) if len(h) else 1.0,
                    uniform_factor=scale_info["uniform_factor"], repaired_frames=repaired, collision_pairs=pairs,
                    rest_knots=np.flatnonzero(stops).tolist())
         if start is not None:

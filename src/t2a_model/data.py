@@ -106,7 +106,7 @@ class Dataset:
 
     def mean_first_pose(self, split: str = "train") -> np.ndarray:
         """The paper's x_0: the mean of the first frame over a split's clips, (24,)."""
-        return self.actions(split)[:, 0, :].mean(axis=0).astype(np.float32)
+        return mean_first_pose(self.split(split))
 
     def summary(self) -> dict:
         sentences = {s for c in self.clips for s in c.captions}
@@ -132,6 +132,13 @@ class Dataset:
 
 
 # -- locating ----------------------------------------------------------------------
+def mean_first_pose(clips: Sequence[Clip]) -> np.ndarray:
+    """The mean of the clips' first frames, (24,): the paper's x_0 over the training clips."""
+    if not clips:
+        raise DatasetError("no clips to take a mean first pose of")
+    return np.stack([c.action[0] for c in clips]).mean(axis=0).astype(np.float32)
+
+
 def resolve_data_dir(data: str | os.PathLike | None = None) -> Path:
     """The dataset folder: ``data`` if given, else ``$T2A_DATA``; must exist."""
     if data is None:

@@ -37,7 +37,7 @@ import torch
 import torch.nn.functional as F
 
 from .checkpoint import save_model_dir
-from .data import DatasetError, load_dataset
+from .data import load_dataset, mean_first_pose
 from .embedding import PretrainedEmbedding
 from .request import pad_batch
 from .model import (sample_z, Autoencoder, Discriminator, T2AConfig, autoencoder_loss,
@@ -52,10 +52,11 @@ log = logging.getLogger("t2a_model.train")
 SCHEDULES = {
     "paper": dict(epochs1=250, epochs2=400, batch=32, lr1=5e-5, lr_d=2e-6, lr_g=2e-6, pairs="all", beta1_2=0.9,
                   amp="none", z_rho=0.0, cls=0.0, rec=0.0, adv=1.0, k=1, rec_mode="best", match=0.0, match_g=0.0, ema=0.0,
-                  fm=0.0, lr_e=0.0),
+                  fm=0.0, lr_e=0.0, spread=0.0),
     # ~1/100 of the paper's optimiser steps, so larger learning rates; D faster than G (two time-scale updates).
     "cpu": dict(epochs1=30, epochs2=130, batch=64, lr1=1e-3, lr_d=1e-3, lr_g=1e-3, pairs="clip", beta1_2=0.5,
                 amp="bf16", z_rho=0.9, cls=0.0, rec=0.1, adv=1.0, k=4, rec_mode="best", match=1.0, match_g=1.0, ema=0.0, fm=0.0, lr_e=0.0,
+                spread=0.0,
                 # from stage-2 epoch 40 on: a stronger pull to the data, a weaker matching term and a slower G
                 # (with the first settings alone motion energy overshot the data's: 1.3 x at epoch 35, 2.2 x at 40)
                 settle=(dict(start=40, rec=0.5, match_g=0.5, lr_g=3e-4), dict(start=100, lr_g=1e-4))),
@@ -170,12 +171,14 @@ def save_checkpoint(path: Path, epoch: int, best: float, **state) -> None:
     os.replace(tmp, path)
 
 
-def load_checkpoint(path: Path, device, **state) -> tuple[int, float]:
-    """Restore the named modules/optimisers from ``path``; returns (epoch, best)."""
-    ck = torch.load(path, map_location=device, weights_only=True)
+def load_checkpoint(path: Path, device, **state) -> tuple[int, float, dict]:
+    """Restore the named modules/optimisers from ``path`` (one given as None is skipped);
+    returns (epoch, best, the whole checkpoint)."""
+    ck = _load(path, device)
     for k, v in state.items():
-        v.load_state_dict(ck[k])
-    return int(ck["epoch"]), float(ck["best"])
+        if v is not None:
+            v.load_state_dict(ck[k])
+    return int(ck["epoch"]), float(ck["best"]), ck
 
 
 def _load(path: Path, device) -> dict:
@@ -308,6 +311,21 @@ def pose_moment_loss(fake: torch.Tensor, real: torch.Tensor) -> torch.Tensor:
     return sum(((f - r.detach()) ** 2).sum() for f, r in zip(pose_moments(fake), pose_moments(real)))
 
 
+def posture_spread_loss(fk: torch.Tensor, group_actions: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """The spread of one sentence's k samples' mean postures against the spread of the mean postures of
+    its caption group's real clips, per pose value: sum of squared differences of the standard
+    deviations, mean over the groups with at least two clips. fk (B, K, T, 24); group_actions
+    (B, M, T, 24) with ``valid`` (B, M) marking the real members."""
+    pf = fk.mean(2).std(1)  # (B, 24)
+    pr = group_actions.mean(2)  # (B, M, 24)
+    w = valid.to(pr.dtype)[..., None]
+    n = w.sum(1)  # (B, 1)
+    mu = (pr * w).sum(1) / n.clamp_min(1)
+    sr = (((pr - mu[:, None]) ** 2 * w).sum(1) / (n - 1).clamp_min(1)).sqrt()
+    keep = (n[:, 0] >= 2).to(pr.dtype)
+    return (((pf - sr.detach()) ** 2).sum(-1) * keep).sum() / keep.sum().clamp_min(1)
+
+
 def stage2_step(E, G, D, opt_d, opt_g, corpus: Corpus, b: np.ndarray, sched: dict, amp, rng, opt_e=None) -> np.ndarray:
     """One D step and one G step of Algorithm 1 on the pairs ``b``.
 
@@ -385,6 +403,9 @@ def stage2_step(E, G, D, opt_d, opt_g, corpus: Corpus, b: np.ndarray, sched: dic
         loss = loss + sched["match_g"] * lmg
     if sched.get("fm", 0.0):
         loss = loss + sched["fm"] * pose_moment_loss(fk.view(B * K, *x.shape[1:]), x)
+    if sched.get("spread", 0.0):
+        mem = corpus.members[torch.as_tensor(b[:, 0], device=dev)]  # (B, M)
+        loss = loss + sched["spread"] * posture_spread_loss(fk, corpus.actions[mem.clamp_min(0)], mem >= 0)
     opt_g.zero_grad(set_to_none=True)
     if opt_e is not None:
         opt_e.zero_grad(set_to_none=True)
@@ -442,6 +463,8 @@ def parse_args(argv=None):
     ap.add_argument("--match-g", dest="match_g", type=float, help="weight of G's contrastive matching term")
     ap.add_argument("--lr-e", dest="lr_e", type=float, help="stage-2 learning rate of E, trained with G's losses (0: E frozen, the paper)")
     ap.add_argument("--fm", type=float, help="weight of G's feature matching on pose moments (0: none)")
+    ap.add_argument("--spread", type=float, help="weight of G's posture-spread term: the spread of a sentence's "
+                    "k samples' mean postures against its caption group's clips' (0: none)")
     ap.add_argument("--ema", type=float, help="decay of the running average of G's weights per step (0: none)")
     ap.add_argument("--rec-mode", dest="rec_mode", choices=("best", "chamfer"),
                     help="best: best of k against the pair's clip; chamfer: k samples against the caption group's clips")
@@ -465,7 +488,7 @@ def resolve_schedule(args) -> dict:
     if args.lr2 is not None:
         sched["lr_d"] = sched["lr_g"] = args.lr2
     for k in ("epochs1", "epochs2", "batch", "lr1", "lr_d", "lr_g", "pairs", "amp", "z_rho", "cls", "rec", "adv", "k",
-              "rec_mode", "match", "match_g", "ema", "fm", "lr_e"):
+              "rec_mode", "match", "match_g", "ema", "fm", "lr_e", "spread"):
         if getattr(args, k) is not None:
             sched[k] = getattr(args, k)
     if not 0.0 <= sched["z_rho"] <= 1.0:
@@ -474,7 +497,7 @@ def resolve_schedule(args) -> dict:
         raise ValueError(f"--ema must be in [0, 1), got {sched['ema']}")
     if sched["k"] < 1 or sched["batch"] < 2:
         raise ValueError(f"--k must be at least 1 and --batch at least 2, got {sched['k']} and {sched['batch']}")
-    for k in ("cls", "rec", "adv", "match", "match_g", "fm", "lr_e"):
+    for k in ("cls", "rec", "adv", "match", "match_g", "fm", "lr_e", "spread"):
         if not (sched[k] >= 0 and math.isfinite(sched[k])):
             raise ValueError(f"--{k} must be a finite weight >= 0, got {sched[k]}")
     return sched
@@ -488,7 +511,7 @@ def run_stage1(ae, train: Corpus, val: Corpus, sched: dict, args, run: Path, amp
     s1, s1_best = run / "stage1.pt", run / "stage1_best.pt"
     start, best = 0, float("inf")
     if args.resume and s1.is_file():
-        start, best = load_checkpoint(s1, ae.G.x0.device, model=ae, opt=opt)
+        start, best, _ = load_checkpoint(s1, ae.G.x0.device, model=ae, opt=opt)
         log.info("stage 1: resumed at epoch %d", start)
     bar = tqdm(range(start, sched["epochs1"]), desc="stage 1", initial=start, total=sched["epochs1"], mininterval=5)
     for epoch in bar:
@@ -539,8 +562,7 @@ def run_stage2(ae, train: Corpus, val: Corpus, sched: dict, args, run: Path, amp
     start, best = 0, float("inf")
     G_ema = None  # the running average of G's weights, from the first epoch whose settings have ema > 0
     if args.resume and s2.is_file():
-        start, best = load_checkpoint(s2, device, G=G, D=D, opt_d=opt_d, opt_g=opt_g)
-        ck = _load(s2, device)
+        start, best, ck = load_checkpoint(s2, device, G=G, D=D, opt_d=opt_d, opt_g=opt_g)
         if train_e and "E" in ck:
             E.load_state_dict(ck["E"])
             opt_e.load_state_dict(ck["opt_e"])
@@ -614,29 +636,16 @@ def _matcher(arg: str):
     return Matcher.load(path)
 
 
-def main(argv=None) -> int:
-    args = parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    try:
-        sched = resolve_schedule(args)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+def _device(args) -> torch.device:
     if args.device.startswith("cuda") and not torch.cuda.is_available():
-        print("error: --device cuda requested but torch sees no CUDA device", file=sys.stderr)
-        return 2
+        raise ValueError("--device cuda requested but torch sees no CUDA device")
     if args.threads:
         torch.set_num_threads(args.threads)
-    device = torch.device(args.device)
-    amp = lambda: torch.autocast(device.type, dtype=torch.bfloat16, enabled=sched["amp"] == "bf16")  # noqa: E731
-    torch.manual_seed(args.seed)
-    run = Path(args.run_dir)
-    run.mkdir(parents=True, exist_ok=True)
-    try:
-        ds = load_dataset(args.data, seed=args.split_seed)
-    except DatasetError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    return torch.device(args.device)
+
+
+def _setup(args, sched: dict, ds, run: Path, device) -> tuple[Autoencoder, PretrainedEmbedding, Corpus, Corpus, dict]:
+    """The network (x_0 from the training clips), the word vectors, the two corpora and the run's info."""
     train_clips, val_clips = ds.split("train"), ds.split("val")
     if args.max_clips:
         train_clips = train_clips[:args.max_clips]
@@ -645,18 +654,34 @@ def main(argv=None) -> int:
     cfg = T2AConfig(n_e=emb.dim, n=32, n_x_proj=32, n_e_proj=16) if args.tiny else T2AConfig(n_e=emb.dim)
     cfg.z_rho = float(sched["z_rho"])
     train, val = Corpus(train_clips, emb, device, cfg.max_words), Corpus(val_clips, emb, device, cfg.max_words)
-    real_group_distance = metrics.within_group_distance(ds.split("train"))
     info = {"schedule": args.schedule, **sched, "seed": args.seed, "split_seed": args.split_seed,
             "embedding": emb.source, "train_clips": len(train_clips), "train_pairs": int(len(train.pairs)),
             "val_pairs": int(len(val.pairs)), "device": str(device), "torch_threads": torch.get_num_threads(),
-            "machine": platform.processor() or platform.machine(), "real_within_group_distance": real_group_distance}
+            "machine": platform.processor() or platform.machine(),
+            "real_within_group_distance": metrics.within_group_distance(ds.split("train"))}
+    ae = Autoencoder(cfg).to(device)
+    ae.G.x0.copy_(torch.from_numpy(mean_first_pose(train_clips)))
+    return ae, emb, train, val, info
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        sched = resolve_schedule(args)
+        device = _device(args)
+        ds = load_dataset(args.data, seed=args.split_seed)
+    except ValueError as exc:  # DatasetError is one
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    amp = lambda: torch.autocast(device.type, dtype=torch.bfloat16, enabled=sched["amp"] == "bf16")  # noqa: E731
+    torch.manual_seed(args.seed)
+    run = Path(args.run_dir)
+    run.mkdir(parents=True, exist_ok=True)
+    ae, emb, train, val, info = _setup(args, sched, ds, run, device)
     log.info("training with %s", json.dumps(info))
     losses = LossLog(run / "losses.csv", args.resume)
     t_start = time.perf_counter()
-
-    ae = Autoencoder(cfg).to(device)
-    ae.G.x0.copy_(torch.from_numpy(ds.mean_first_pose("train") if not args.max_clips
-                                   else np.stack([c.action for c in train_clips])[:, 0].mean(0)))
     if args.stage in ("1", "all"):
         info["stage1_best_val_loss"] = run_stage1(ae, train, val, sched, args, run, amp, losses, t_start)
     if args.stage in ("2", "all"):
@@ -665,14 +690,13 @@ def main(argv=None) -> int:
             print(f"error: stage 2 needs stage 1's {s1_best}; run --stage 1 first", file=sys.stderr)
             return 2
         ae.load_state_dict(_load(s1_best, device)["model"])
-        matcher = _matcher(args.matcher) if not args.tiny or args.matcher else None
-        validation = {"emb": emb, "ds": ds, "matcher": matcher}
+        validation = {"emb": emb, "ds": ds, "matcher": _matcher(args.matcher) if not args.tiny or args.matcher else None}
         info["stage2_best_score"] = run_stage2(ae, train, val, sched, args, run, amp, losses, t_start, validation,
-                                               real_group_distance)
+                                               info["real_within_group_distance"])
     info["wall_s_this_invocation"] = round(time.perf_counter() - t_start, 1)
     (run / f"train_info_stage{args.stage}.json").write_text(json.dumps(info, indent=1))
     if args.export:
-        export(run, Path(args.export), cfg, emb, info, device)
+        export(run, Path(args.export), ae.cfg, emb, info, device)
     return 0
 
 

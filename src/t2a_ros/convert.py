@@ -2,7 +2,7 @@
 
 * ``/t2a/pose_sequence`` (std_msgs/Float32MultiArray): ``layout.dim[0]`` label ``frame``,
   size T, stride T*24; ``layout.dim[1]`` label ``pose``, size 24, stride 24; ``data``
-  row-major (../shared/INTERFACES.md); optionally a third dim, label ``request:<id>``, size 1,
+  row-major (the topic and its QoS: :mod:`t2a_ros.interface`); optionally a third dim, label ``request:<id>``, size 1,
   stride 1, naming the request (the same data read as (T, 24, 1)); :func:`pose_sequence_request`
   reads it. :func:`msg_to_pose_sequence` raises ValueError naming what is wrong (layout, size,
   non-finite values, empty).
@@ -109,40 +109,3 @@ def trajectory_to_msg(traj: Trajectory, request: str = "") -> JointTrajectory:
         pts.append(pt)
     msg.points = pts
     return msg
-
-
-def msg_to_trajectory(msg: JointTrajectory) -> Trajectory:
-    """A JointTrajectory as Trajectory, or ValueError naming what is missing or wrong.
-
-    Points without velocities get zero velocities only when *every* point lacks them
-    (a position-only trajectory); a partial mix is an error.
-    """
-    names = tuple(msg.joint_names)
-    if not names:
-        raise ValueError("trajectory has no joint names")
-    if len(set(names)) != len(names):
-        raise ValueError(f"trajectory repeats joint names: {list(names)}")
-    if not msg.points:
-        raise ValueError("trajectory has no points")
-    j = len(names)
-    n = len(msg.points)
-    q = np.empty((n, j))
-    v = np.zeros((n, j))
-    t = np.empty(n)
-    has_v = [len(p.velocities) > 0 for p in msg.points]
-    if any(has_v) and not all(has_v):
-        raise ValueError("some trajectory points have velocities and others not")
-    for k, p in enumerate(msg.points):
-        if len(p.positions) != j:
-            raise ValueError(f"point {k} has {len(p.positions)} positions for {j} joints")
-        q[k] = p.positions
-        if has_v[k]:
-            if len(p.velocities) != j:
-                raise ValueError(f"point {k} has {len(p.velocities)} velocities for {j} joints")
-            v[k] = p.velocities
-        t[k] = seconds(p.time_from_start)
-    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
-        raise ValueError("trajectory has non-finite positions or velocities")
-    if n > 1 and np.any(np.diff(t) <= 0):
-        raise ValueError("trajectory times_from_start are not strictly increasing")
-    return Trajectory(names, q, v, t, {})

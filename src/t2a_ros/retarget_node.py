@@ -163,7 +163,7 @@ class RetargetNode(Node):
             sentence=sentence,
             frames=len(poses), points=len(traj), duration_s=f"{traj.duration:.3f}",
             slowdown=f"{res.slowdown:.3f}", repaired_frames=len(res.repaired_frames),
-            unrepaired_frames=len(res.unrepaired_frames), blend_route=route.value,
+            blend_route=route.value,
         )
         if not self.bridge_running():
             why = f"no {BRIDGE_NODE} node is running (nothing of that name subscribes to {TRAJECTORY_TOPIC})"

@@ -118,9 +118,7 @@ class Outcome:
         r = self.retarget
         if r:
             lines.append(f"trajectory: {float(r.get('duration_s', 'nan')):.2f} s planned for "
-                         f"{r.get('frames', '?')} frames, slow-down x{float(r.get('slowdown', 'nan')):.2f}"
-                         + (f", {r['unrepaired_frames']} frames with unrepaired self-collision"
-                            if r.get("unrepaired_frames", "0") not in ("0", "") else ""))
+                         f"{r.get('frames', '?')} frames, slow-down x{float(r.get('slowdown', 'nan')):.2f}")
         if "executing" in self.stages and "done" in self.stages:
             lines.append(f"executed in {self.stages['done'] - self.stages['executing']:.2f} s"
                          + (f", tracking error rms {float(self.done['rms_error']):.4f} rad, max "
