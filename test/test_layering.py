@@ -1,4 +1,4 @@
-"""The three packages' dependencies point one way (STYLE.md): the model imports no ROS and
+"""The three packages' dependencies point one way: the model imports no ROS and
 no robot code, the robot code imports no torch and no ROS."""
 
 import subprocess

@@ -26,7 +26,7 @@ from conftest import REPO, spin_until  # noqa: E402
 from t2a_ros.status import STATUS_QOS, status_values  # noqa: E402
 from test_e2e import need_model  # noqa: E402
 
-#: the suite's interface (INTERFACES.md) as a user sees it
+#: the suite's interface (t2a_ros.interface) as a user sees it
 TYPES = {
     "/t2a/sentence": "std_msgs/msg/String",
     "/t2a/pose_sequence": "std_msgs/msg/Float32MultiArray",

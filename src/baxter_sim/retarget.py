@@ -123,7 +123,7 @@ class RetargetConfig:
     #: a frame that would collide is first re-solved with the colliding arm's bones bent away from
     #: the body by these fractions (elbow out, hand out or in front: see ``Retargeter._keep_clear``);
     #: the collision-free candidate closest to the person's bones is taken over moving the frame back
-    #: toward the last safe one. () turns it off (the previous release)
+    #: toward the last safe one. () turns it off: colliding frames are only moved back
     clear_bends: tuple[float, ...] = (0.4, 1.0)
     clear_iters: int = 8  #: IK iterations of each such candidate (warm-started at the colliding solution)
     #: m^2: the tempo terms of the whole-clip smoothing of the IK solutions

@@ -30,7 +30,7 @@ Metrics (Guo et al. 2022, adapted to this dataset's caption groups):
 * ``motion_energy``, ``asymmetry`` (see :func:`asymmetry`), and their ratios to the real clips'.
 
 Writes ``OUT/metrics.json`` (top-level rows: the first split evaluated, test by default;
-all splits under ``splits``), ``OUT/metrics.md``, ``OUT/metrics_<split>.png`` and, as before,
+all splits under ``splits``), ``OUT/metrics.md``, ``OUT/metrics_<split>.png`` and
 ``OUT/quality.json`` (raw-action sample diversity, motion energy, asymmetry).
 """
 

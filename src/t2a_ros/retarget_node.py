@@ -1,7 +1,7 @@
 """The ``t2a_retarget`` node: generated pose sequences to Baxter joint trajectories.
 
 Subscribes ``/t2a/pose_sequence`` (std_msgs/Float32MultiArray, layout in
-../shared/INTERFACES.md) and ``/baxter/joint_states`` (sensor_msgs/JointState); publishes
+:mod:`t2a_ros.convert`) and ``/baxter/joint_states`` (sensor_msgs/JointState); publishes
 ``/baxter/joint_trajectory`` (trajectory_msgs/JointTrajectory, URDF joint names, zero
 header stamp = start now) starting from the latest joint state, and a ``/t2a/status``
 message per request: stage ``retargeted``, or ``rejected`` with the reason when the
