@@ -204,7 +204,8 @@ def test_timed_curve_is_contact_free_where_it_leaves_the_straight_path(rt, real_
 
     clips = load_dataset(real_data).clips
     # the smoothed paths as they were found, repaired by moving back only (keeping clear re-solves clip 1900)
-    config = RetargetConfig.per_frame if paths == "per-frame" else (lambda **kw: RetargetConfig(clear_bends=(), **kw))
+    config = RetargetConfig.per_frame if paths == "per-frame" else (
+        lambda **kw: RetargetConfig(clear_bends=(), repair_one_arm=False, **kw))
     unchecked = Retargeter(robot=rt.robot, config=config(curve_deviation_check=1e9))
     checked = Retargeter(robot=rt.robot, config=config())
 
@@ -597,7 +598,7 @@ def test_a_clip_that_froze_now_moves(rt, real_data):
 
     clip = next(c for c in load_dataset(real_data).clips if c.clip_id == "0003")
     bones = human_bones(clip.action)
-    old = Retargeter(rt.robot, RetargetConfig(clear_bends=()))
+    old = Retargeter(rt.robot, RetargetConfig(clear_bends=(), repair_one_arm=False))
     q_old, rep_old, _ = old.solve_frames(clip.action)
     q_new, rep_new, _ = rt.solve_frames(clip.action)
     assert np.ptp(q_old, axis=0).max() < 0.1 and len(rep_old) == len(q_old)  # frozen before

@@ -126,6 +126,12 @@ class RetargetConfig:
     #: toward the last safe one. () turns it off: colliding frames are only moved back
     clear_bends: tuple[float, ...] = (0.4, 1.0)
     clear_iters: int = 8  #: IK iterations of each such candidate (warm-started at the colliding solution)
+    clear_candidates: int = 18  #: the best-ranked bends tried per frame (bounds the work of a frame that none clears)
+    #: a frame no bend keeps clear: one arm may go on to it while only the other moves back (False:
+    #: both arms move back together, as before this release)
+    repair_one_arm: bool = True
+    resmooth: bool = True  #: smooth a repaired path once more and repair what that brought into contact
+    clear_refine: int = 2  #: bisection steps toward a smaller bend, below the coarse bend that keeps clear
     #: m^2: the tempo terms of the whole-clip smoothing of the IK solutions
     #: (:meth:`~baxter_sim.ik.BoneIK.smooth_path`): a joint changing by its acceleration limit
     #: x frame_dt^2 between frames (second difference), or by its velocity limit x frame_dt
@@ -142,7 +148,8 @@ class RetargetConfig:
     @classmethod
     def per_frame(cls, **kw) -> "RetargetConfig":
         """The retargeter before issue 11: per-frame IK only, repairs by moving back only, stretch-only time scaling."""
-        return cls(**{"acceleration_cost": 0.0, "velocity_cost": 0.0, "time_scaling": "segments", "clear_bends": (), **kw})
+        return cls(**{"acceleration_cost": 0.0, "velocity_cost": 0.0, "time_scaling": "segments", "clear_bends": (),
+                      "repair_one_arm": False, **kw})
 
 
 TIME_SCALINGS = ("rebalanced", "segments", "uniform")  #: the values of ``RetargetConfig.time_scaling``
@@ -271,83 +278,114 @@ class Retargeter:
             wv = cfg.velocity_cost / (self.max_velocity * cfg.frame_dt) ** 2
             q = self.ik.smooth_path(q, wa, wv)
         q, repaired, pairs, near = self._repair_frames(q, bones)
-        if smooth and repaired and cfg.clear_bends:
+        if smooth and repaired and cfg.clear_bends and cfg.resmooth:
             # frames re-solved to keep clear can sit apart from their neighbours: smooth the repaired
             # path once more (it stays close to it) and repair what that brought into contact
-            q, again, more, near = self._repair_frames(self.ik.smooth_path(q, wa, wv), bones)
+            q, again, more, near = self._repair_frames(self.ik.smooth_path(q, wa, wv), bones, hints=q)
             repaired, pairs = sorted(set(repaired) | set(again)), sorted(set(pairs) | set(more))
         return q, repaired, pairs, near
 
-    _WAYS = ("out", "forward", "out and forward")  #: the directions :meth:`_keep_clear` bends toward
+    #: the directions :meth:`_keep_clear` bends toward: out, forward, out and forward (ways x arms
+    #: [right, left] x 3; +y is the robot's left, so out is -y for the right arm)
+    _BEND_DIRECTIONS = np.array([[[0.0, -1.0, 0.0], [0.0, 1.0, 0.0]],
+                                 [[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]],
+                                 [[1.0, -1.0, 0.0], [1.0, 1.0, 0.0]]]) / np.array([1.0, 1.0, np.sqrt(2)])[:, None, None]
 
-    def _keep_clear(self, safe: np.ndarray, bad: np.ndarray, bones: np.ndarray, last: list) -> np.ndarray | None:
-        """A collision-free alternative to frame ``bad`` whose straight path from ``safe`` is free:
-        the IK re-solved with the bones of the arms in contact bent outward, forward or both by the
-        ``clear_bends`` fractions (elbow out, hand in front), one arm at a time, then both; the
-        candidate that keeps clear by ``repair_margin`` and follows ``bones`` best, from the first
-        arm group that has one. ``last`` holds the previous frame's winning bend, tried first (a run
-        of frames in contact usually needs the same one). None if no candidate keeps clear."""
+    def _keep_clear(self, safe: np.ndarray | None, bad: np.ndarray, bones: np.ndarray,
+                    safe_near: bool | None = None) -> np.ndarray | None:
+        """A collision-free alternative to frame ``bad`` whose straight path from ``safe`` is free
+        (``safe`` None: the first frame of a clip, which no path leads to; a start is reached by the blend):
+        the IK re-solved with the bones of the arms near the body bent outward, forward or both by the
+        ``clear_bends`` fractions (elbow out, hand in front), one arm at a time or both. The bent bones
+        are ranked by how well they follow ``bones`` (their mean cosine, known before any IK); the
+        first of the ``clear_candidates`` best whose IK solution keeps clear by ``repair_margin`` wins,
+        and ``clear_refine`` bisection steps look for a smaller bend of its arms and direction that
+        still keeps clear. None if none of them does. ``safe_near``: whether ``safe`` is within
+        ``repair_margin``, where the caller knows it."""
         col, full_q, cfg = self.collision, self.ik.full_q, self.config
-        arms = sorted({0 if n.startswith("right") else 1 for pair in col.colliding_pairs(full_q(bad))
+        if safe is not None and safe_near is None:  # once for every candidate's path
+            safe_near = col.in_collision(full_q(safe), margin=cfg.repair_margin)
+        # the arms within the margin the candidate must keep (an arm only near the body, not in
+        # contact, would otherwise fail every candidate that bends the other one)
+        arms = sorted({0 if n.startswith("right") else 1
+                       for pair in col.colliding_pairs(full_q(bad), margin=cfg.repair_margin)
                        for n in pair if n.startswith(("right", "left"))})
-        if not arms or not cfg.clear_bends:
+        if not arms or not cfg.clear_bends or cfg.clear_candidates < 1:
             return None
-        forward = np.array([1.0, 0.0, 0.0])
-        outward = (np.array([0.0, -1.0, 0.0]), np.array([0.0, 1.0, 0.0]))  # right, left arm (+y is the robot's left)
+        groups = np.array([[a == 0, a == 1] for a in arms] + ([[True, True]] if len(arms) > 1 else []), float)
+        coarse = np.asarray(cfg.clear_bends, float)
 
-        def candidate(group, way, f):
-            b = bones.copy()
-            for arm in group:
-                d = {"out": outward[arm], "forward": forward, "out and forward": (outward[arm] + forward) / np.sqrt(2)}[way]
-                b[arm] = b[arm] + f * d
-                b[arm] /= np.linalg.norm(b[arm], axis=-1, keepdims=True)
+        def bent(g: int, w: int, f) -> np.ndarray:  # (n, 2, 2, 3) for bends f (n,): group g's arms bent toward way w
+            b = bones + (np.asarray(f, float)[:, None, None, None] * groups[g][None, :, None, None]
+                         * self._BEND_DIRECTIONS[w][None, :, None, :])
+            return b / np.linalg.norm(b, axis=-1, keepdims=True)
+
+        def pose(b: np.ndarray) -> np.ndarray | None:  # the IK solution, if it keeps clear by the repair margin
             qc = self.ik.solve(b, bad, max_iters=cfg.clear_iters)
-            free = not col.in_collision(full_q(qc), margin=cfg.repair_margin) and self._first_hit(safe, qc) is None
-            return qc if free else None
+            return None if col.in_collision(full_q(qc), margin=cfg.repair_margin) else qc
 
-        if last and set(last[0]) >= set(arms):
-            qc = candidate(*last)
-            if qc is not None:
-                return qc
-        for group in [[a] for a in arms] + ([arms] if len(arms) > 1 else []):  # each arm in contact, then both
-            best, best_score = None, -np.inf
-            for way in self._WAYS:
-                for f in cfg.clear_bends:
-                    qc = candidate(group, way, f)
-                    if qc is None:
-                        continue
-                    score = float((self.ik.link_directions(qc) * bones).sum(-1).mean())
-                    if score > best_score:
-                        best, best_score, last[:] = qc, score, [group, way, f]
-                    break  # a larger bend in this direction only strays further from the person
-            if best is not None:
-                return best
+        def reachable(qc: np.ndarray | None) -> bool:  # its straight path from ``safe`` is free
+            return qc is not None and (safe is None or self._first_hit(safe, qc, safe_near, False) is None)
+
+        # every (group, way, coarse bend), best first by the mean cosine of the bent bones to ``bones``
+        cands = [(g, w, k) for g in range(len(groups)) for w in range(len(self._BEND_DIRECTIONS))
+                 for k in range(len(coarse))]
+        score = np.concatenate([(bent(g, w, coarse) * bones).sum(-1).mean((1, 2))
+                                for g in range(len(groups)) for w in range(len(self._BEND_DIRECTIONS))])
+        for c in np.argsort(-score, kind="stable")[:cfg.clear_candidates]:
+            g, w, k = cands[c]
+            best = pose(bent(g, w, coarse[k:k + 1])[0])
+            if not reachable(best):
+                continue
+            # the smallest bend of this group and way that keeps clear: bisection below the coarse one
+            # on the poses alone, then the smallest one whose path is free
+            lo, hi, smaller = (coarse[k - 1] if k else 0.0), coarse[k], []
+            for _ in range(cfg.clear_refine):
+                mid = 0.5 * (lo + hi)
+                qc = pose(bent(g, w, [mid])[0])
+                if qc is None:
+                    lo = mid
+                else:
+                    hi = mid
+                    smaller.append(qc)
+            return next((qc for qc in reversed(smaller) if reachable(qc)), best)
         return None
 
-    def _repair_frames(self, frames: np.ndarray, bones: np.ndarray | None = None):
+    def _repair_frames(self, frames: np.ndarray, bones: np.ndarray | None = None, hints: np.ndarray | None = None):
         """``frames`` (T, 14) rad with the self-collisions repaired (step 3 of the module
         docstring): (frames, repaired frame indices, one colliding pair per run of them,
-        (T - 1,) bool: segments whose path came within ``repair_margin`` of a contact)."""
+        (T - 1,) bool: segments whose path came within ``repair_margin`` of a contact).
+        ``hints`` (T, 14): a frame to take first where one must be repaired, if it keeps the
+        repair margin and its path is free (the first pass's result, when a repaired path
+        that was smoothed once more is repaired again)."""
         out = frames.copy()
         near = np.zeros(max(len(frames) - 1, 0), dtype=bool)
         if self.collision is None:
             return out, [], [], near
         safe = self.rest_posture
-        repaired, pairs, last_bend = [], set(), []
+        safe_near = None  # whether safe is within repair_margin, where known
+        repaired, pairs = [], set()
         for k, q in enumerate(frames):
             # frame 0: the frame itself; later frames: the straight path from the last
             # collision-free frame to this one, which ends at this frame
             if k:
-                hit, near[k - 1] = self._scan(safe, q)
+                hit, near[k - 1], q_near = self._scan(safe, q, safe_near)
             else:
-                hit = 1.0 if self.collision.in_collision(self.ik.full_q(q)) else None
+                hit, q_near = (1.0 if self.collision.in_collision(self.ik.full_q(q)) else None), None
             if hit is not None:
                 if not repaired or repaired[-1] != k - 1:  # name the pair once per run of frames
                     pairs.update(self.collision.colliding_pairs(self.ik.full_q(safe + hit * (q - safe)), first_only=True))
-                clear = self._keep_clear(safe, q, bones[k], last_bend) if bones is not None else None
-                q = clear if clear is not None else self._repair(safe, q, hit)
+                clear = None
+                if hints is not None and not self.collision.in_collision(self.ik.full_q(hints[k]), margin=self.config.repair_margin) \
+                        and (k == 0 or self._first_hit(safe, hints[k], safe_near, False) is None):
+                    clear = hints[k]
+                elif bones is not None:
+                    clear = self._keep_clear(safe if k else None, q, bones[k], safe_near)
+                q = clear if clear is not None else self._repair(safe, q, hit, bones[k] if bones is not None else None)
                 repaired.append(k)
-            safe = out[k] = q
+                q_near = False  # every repair keeps repair_margin
+            safe, safe_near = q, q_near
+            out[k] = q
         return out, repaired, sorted(pairs), near
 
     #: points checked between two path points that come within ``repair_margin`` of a contact
@@ -355,14 +393,19 @@ class Retargeter:
     #: collision tests made by :meth:`_scan` so far (the blend search's budget counts them)
     points_checked = 0
 
-    def _first_hit(self, a: np.ndarray, b: np.ndarray) -> float | None:
+    def _first_hit(self, a: np.ndarray, b: np.ndarray, a_near: bool | None = None, b_near: bool | None = None) -> float | None:
         """The fraction s in (0, 1] of the first colliding point of the straight path a -> b
         (points at most ``path_resolution`` rad apart, ``a`` itself excluded, ``b``
         included), or None when none collides (see :meth:`_scan`)."""
-        return self._scan(a, b)[0]
+        return self._scan(a, b, a_near, b_near)[0]
 
-    def _scan(self, a: np.ndarray, b: np.ndarray) -> tuple[float | None, bool]:
-        """(:meth:`_first_hit`, whether a checked point came within ``repair_margin``).
+    def _scan(self, a: np.ndarray, b: np.ndarray, a_near: bool | None = None,
+              b_near: bool | None = None) -> tuple[float | None, bool, bool]:
+        """(:meth:`_first_hit`, whether a checked point came within ``repair_margin``, whether
+        ``b`` is within it (False after a hit)).
+
+        ``a_near``, ``b_near``: whether ``a`` and ``b`` are within ``repair_margin``, where the
+        caller knows it (None: checked here).
 
         Where the path runs close to the body (a point, ``a`` included, within
         ``repair_margin``), the interval on either side of it is also checked at
@@ -372,24 +415,31 @@ class Retargeter:
         col, full_q, near_margin = self.collision, self.ik.full_q, self.config.repair_margin
         n = max(1, int(np.ceil(np.abs(b - a).max() / self.config.path_resolution)))
         sub = self._NEAR_SUBDIVISIONS
-        prev_near = any_near = col.in_collision(full_q(a), margin=near_margin)  # a repaired frame often is
-        self.points_checked += 1
-        for i in range(1, n + 1):
-            near = col.in_collision(full_q(a + (i / n) * (b - a)), margin=near_margin)
+        if a_near is None:
+            a_near = col.in_collision(full_q(a), margin=near_margin)  # a repaired frame often is
             self.points_checked += 1
+        prev_near = any_near = a_near
+        for i in range(1, n + 1):
+            if i == n and b_near is not None:
+                near = b_near
+            else:
+                near = col.in_collision(full_q(a + (i / n) * (b - a)), margin=near_margin)
+                self.points_checked += 1
             any_near |= near
             if near or prev_near:
                 for j in range(1, sub + 1):
                     s = (i - 1 + j / sub) / n
                     self.points_checked += 1
                     if col.in_collision(full_q(a + s * (b - a))):
-                        return s, True
+                        return s, True, False
             prev_near = near
-        return None, any_near
+        return None, any_near, near
 
-    def _repair(self, safe: np.ndarray, bad: np.ndarray, hit: float = 1.0) -> np.ndarray:
+    def _repair(self, safe: np.ndarray, bad: np.ndarray, hit: float = 1.0, bones: np.ndarray | None = None) -> np.ndarray:
         """The point nearest ``bad`` on the segment safe -> bad before its first colliding
-        point ``hit`` (a fraction of the way) that is collision-free.
+        point ``hit`` (a fraction of the way) that is collision-free; or, where it follows
+        ``bones`` better, one arm at ``bad`` and only the other moved back (:meth:`_repair_one_arm`),
+        so that an arm clear of the contact is not held back with the one in it.
 
         ``safe`` is collision-free by construction: the rest posture (checked in
         ``__init__``), a frame that passed the check, or a repaired frame, which passed it
@@ -405,7 +455,44 @@ class Retargeter:
                 hi = mid
             else:
                 lo = mid
-        return safe + lo * (bad - safe)
+        best = safe + lo * (bad - safe)
+        if bones is None or not self.config.repair_one_arm:
+            return best
+        score = float((self.ik.link_directions(best) * bones).sum(-1).mean())
+        for arm in (0, 1):
+            q1 = self._repair_one_arm(safe, bad, arm)
+            if q1 is not None:
+                s1 = float((self.ik.link_directions(q1) * bones).sum(-1).mean())
+                if s1 > score:
+                    best, score = q1, s1
+        return best
+
+    def _repair_one_arm(self, safe: np.ndarray, bad: np.ndarray, arm: int) -> np.ndarray | None:
+        """Arm ``arm`` moved back along safe -> bad (bisection) while the other arm goes all the
+        way to ``bad``: the frame nearest ``bad`` so made that keeps ``repair_margin`` and whose
+        straight path from ``safe`` is free; None if even the arm held at ``safe`` collides."""
+        n = len(bad) // 2
+        sl = slice(arm * n, (arm + 1) * n)
+        col, margin = self.collision, self.config.repair_margin
+
+        def frame(s: float) -> np.ndarray:
+            out = bad.copy()
+            out[sl] = safe[sl] + s * (bad[sl] - safe[sl])
+            return out
+
+        def free(q: np.ndarray) -> bool:
+            return not col.in_collision(self.ik.full_q(q), margin=margin) and self._first_hit(safe, q) is None
+
+        if not free(frame(0.0)):
+            return None
+        lo, hi = 0.0, 1.0  # lo is free; hi is not (else the whole frame would have been)
+        for _ in range(self.config.repair_bisections):
+            mid = 0.5 * (lo + hi)
+            if free(frame(mid)):
+                lo = mid
+            else:
+                hi = mid
+        return frame(lo)
 
     _CURVE_S = np.array([0.25, 0.5, 0.75])
 
