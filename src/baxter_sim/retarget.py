@@ -131,6 +131,7 @@ class RetargetConfig:
     #: both arms move back together, as before this release)
     repair_one_arm: bool = True
     resmooth: bool = True  #: smooth a repaired path once more and repair what that brought into contact
+    clear_shrink: float = 0.5  #: the previous frame's bend times this is tried first, then that bend
     clear_refine: int = 2  #: bisection steps toward a smaller bend, below the coarse bend that keeps clear
     #: m^2: the tempo terms of the whole-clip smoothing of the IK solutions
     #: (:meth:`~baxter_sim.ik.BoneIK.smooth_path`): a joint changing by its acceleration limit
@@ -276,12 +277,15 @@ class Retargeter:
         if smooth:
             wa = cfg.acceleration_cost / (self.max_acceleration * cfg.frame_dt**2) ** 2
             wv = cfg.velocity_cost / (self.max_velocity * cfg.frame_dt) ** 2
-            q = self.ik.smooth_path(q, wa, wv)
+            raw, q = q, self.ik.smooth_path(q, wa, wv)
         q, repaired, pairs, near = self._repair_frames(q, bones)
         if smooth and repaired and cfg.clear_bends and cfg.resmooth:
-            # frames re-solved to keep clear can sit apart from their neighbours: smooth the repaired
-            # path once more (it stays close to it) and repair what that brought into contact
-            q, again, more, near = self._repair_frames(self.ik.smooth_path(q, wa, wv), bones, hints=q)
+            # frames re-solved to keep clear can sit apart from their neighbours: smooth again, the
+            # per-frame solutions with the repaired frames in place of theirs (the other frames are
+            # smoothed once, not twice), and repair what that brought into contact
+            target = raw.copy()
+            target[repaired] = q[repaired]
+            q, again, more, near = self._repair_frames(self.ik.smooth_path(target, wa, wv), bones, hints=q)
             repaired, pairs = sorted(set(repaired) | set(again)), sorted(set(pairs) | set(more))
         return q, repaired, pairs, near
 
@@ -292,7 +296,7 @@ class Retargeter:
                                  [[1.0, -1.0, 0.0], [1.0, 1.0, 0.0]]]) / np.array([1.0, 1.0, np.sqrt(2)])[:, None, None]
 
     def _keep_clear(self, safe: np.ndarray | None, bad: np.ndarray, bones: np.ndarray,
-                    safe_near: bool | None = None) -> np.ndarray | None:
+                    safe_near: bool | None = None, last: list | None = None) -> np.ndarray | None:
         """A collision-free alternative to frame ``bad`` whose straight path from ``safe`` is free
         (``safe`` None: the first frame of a clip, which no path leads to; a start is reached by the blend):
         the IK re-solved with the bones of the arms near the body bent outward, forward or both by the
@@ -300,23 +304,16 @@ class Retargeter:
         are ranked by how well they follow ``bones`` (their mean cosine, known before any IK); the
         first of the ``clear_candidates`` best whose IK solution keeps clear by ``repair_margin`` wins,
         and ``clear_refine`` bisection steps look for a smaller bend of its arms and direction that
-        still keeps clear. None if none of them does. ``safe_near``: whether ``safe`` is within
-        ``repair_margin``, where the caller knows it."""
+        still keeps clear. None if none of them does. ``last`` ([arm mask, way, bend], updated) is
+        the previous frame's winning bend, tried first (``clear_shrink`` times it, then itself):
+        a run of frames in contact usually needs about the same. ``safe_near``: whether ``safe``
+        is within ``repair_margin``, where the caller knows it."""
         col, full_q, cfg = self.collision, self.ik.full_q, self.config
         if safe is not None and safe_near is None:  # once for every candidate's path
             safe_near = col.in_collision(full_q(safe), margin=cfg.repair_margin)
-        # the arms within the margin the candidate must keep (an arm only near the body, not in
-        # contact, would otherwise fail every candidate that bends the other one)
-        arms = sorted({0 if n.startswith("right") else 1
-                       for pair in col.colliding_pairs(full_q(bad), margin=cfg.repair_margin)
-                       for n in pair if n.startswith(("right", "left"))})
-        if not arms or not cfg.clear_bends or cfg.clear_candidates < 1:
-            return None
-        groups = np.array([[a == 0, a == 1] for a in arms] + ([[True, True]] if len(arms) > 1 else []), float)
-        coarse = np.asarray(cfg.clear_bends, float)
 
-        def bent(g: int, w: int, f) -> np.ndarray:  # (n, 2, 2, 3) for bends f (n,): group g's arms bent toward way w
-            b = bones + (np.asarray(f, float)[:, None, None, None] * groups[g][None, :, None, None]
+        def bent(mask, w: int, f) -> np.ndarray:  # (n, 2, 2, 3) for bends f (n,): the arms of mask bent toward way w
+            b = bones + (np.asarray(f, float)[:, None, None, None] * np.asarray(mask, float)[None, :, None, None]
                          * self._BEND_DIRECTIONS[w][None, :, None, :])
             return b / np.linalg.norm(b, axis=-1, keepdims=True)
 
@@ -327,14 +324,33 @@ class Retargeter:
         def reachable(qc: np.ndarray | None) -> bool:  # its straight path from ``safe`` is free
             return qc is not None and (safe is None or self._first_hit(safe, qc, safe_near, False) is None)
 
+        if not cfg.clear_bends or cfg.clear_candidates < 1:
+            return None
+        if last:  # the previous frame's bend first: a run of frames in contact usually needs about the same
+            mask, w, f_last = last
+            for f in (cfg.clear_shrink * f_last, f_last):  # a little less first, so that the bend can shrink
+                qc = pose(bent(mask, w, [f])[0])
+                if reachable(qc):
+                    last[2] = f
+                    return qc
+        # the arms within the margin the candidate must keep (an arm only near the body, not in
+        # contact, would otherwise fail every candidate that bends the other one)
+        arms = sorted({0 if n.startswith("right") else 1
+                       for pair in col.colliding_pairs(full_q(bad), margin=cfg.repair_margin)
+                       for n in pair if n.startswith(("right", "left"))})
+        if not arms:
+            return None
+        groups = [[a == 0, a == 1] for a in arms] + ([[True, True]] if len(arms) > 1 else [])
+        coarse = np.asarray(cfg.clear_bends, float)
+
         # every (group, way, coarse bend), best first by the mean cosine of the bent bones to ``bones``
         cands = [(g, w, k) for g in range(len(groups)) for w in range(len(self._BEND_DIRECTIONS))
                  for k in range(len(coarse))]
-        score = np.concatenate([(bent(g, w, coarse) * bones).sum(-1).mean((1, 2))
+        score = np.concatenate([(bent(groups[g], w, coarse) * bones).sum(-1).mean((1, 2))
                                 for g in range(len(groups)) for w in range(len(self._BEND_DIRECTIONS))])
         for c in np.argsort(-score, kind="stable")[:cfg.clear_candidates]:
             g, w, k = cands[c]
-            best = pose(bent(g, w, coarse[k:k + 1])[0])
+            best = pose(bent(groups[g], w, coarse[k:k + 1])[0])
             if not reachable(best):
                 continue
             # the smallest bend of this group and way that keeps clear: bisection below the coarse one
@@ -342,13 +358,16 @@ class Retargeter:
             lo, hi, smaller = (coarse[k - 1] if k else 0.0), coarse[k], []
             for _ in range(cfg.clear_refine):
                 mid = 0.5 * (lo + hi)
-                qc = pose(bent(g, w, [mid])[0])
+                qc = pose(bent(groups[g], w, [mid])[0])
                 if qc is None:
                     lo = mid
                 else:
                     hi = mid
-                    smaller.append(qc)
-            return next((qc for qc in reversed(smaller) if reachable(qc)), best)
+                    smaller.append((mid, qc))
+            f, qc = next(((f, qc) for f, qc in reversed(smaller) if reachable(qc)), (coarse[k], best))
+            if last is not None:
+                last[:] = [groups[g], w, f]
+            return qc
         return None
 
     def _repair_frames(self, frames: np.ndarray, bones: np.ndarray | None = None, hints: np.ndarray | None = None):
@@ -364,23 +383,33 @@ class Retargeter:
             return out, [], [], near
         safe = self.rest_posture
         safe_near = None  # whether safe is within repair_margin, where known
-        repaired, pairs = [], set()
+        repaired, pairs, last_bend = [], set(), []
+        col, full_q, margin = self.collision, self.ik.full_q, self.config.repair_margin
         for k, q in enumerate(frames):
             # frame 0: the frame itself; later frames: the straight path from the last
-            # collision-free frame to this one, which ends at this frame
-            if k:
-                hit, near[k - 1], q_near = self._scan(safe, q, safe_near)
+            # collision-free frame to this one, which ends at this frame. A frame that itself
+            # collides needs no scan to know that it must be repaired (only the fallback
+            # below needs where its path first collides)
+            q_near = col.in_collision(full_q(q), margin=margin)
+            if q_near and col.in_collision(full_q(q)):
+                hit = 1.0
+                if k:
+                    near[k - 1] = True
+            elif k:
+                hit, near[k - 1], q_near = self._scan(safe, q, safe_near, q_near)
             else:
-                hit, q_near = (1.0 if self.collision.in_collision(self.ik.full_q(q)) else None), None
+                hit = None
             if hit is not None:
                 if not repaired or repaired[-1] != k - 1:  # name the pair once per run of frames
-                    pairs.update(self.collision.colliding_pairs(self.ik.full_q(safe + hit * (q - safe)), first_only=True))
+                    pairs.update(col.colliding_pairs(full_q(safe + hit * (q - safe)), first_only=True))
                 clear = None
                 if hints is not None and not self.collision.in_collision(self.ik.full_q(hints[k]), margin=self.config.repair_margin) \
                         and (k == 0 or self._first_hit(safe, hints[k], safe_near, False) is None):
                     clear = hints[k]
                 elif bones is not None:
-                    clear = self._keep_clear(safe if k else None, q, bones[k], safe_near)
+                    clear = self._keep_clear(safe if k else None, q, bones[k], safe_near, last_bend)
+                if clear is None and k:
+                    hit = self._scan(safe, q, safe_near, True)[0] or 1.0  # where its path first collides
                 q = clear if clear is not None else self._repair(safe, q, hit, bones[k] if bones is not None else None)
                 repaired.append(k)
                 q_near = False  # every repair keeps repair_margin
