@@ -130,6 +130,10 @@ class RetargetConfig:
     #: a frame no bend keeps clear: one arm may go on to it while only the other moves back (False:
     #: both arms move back together, as before this release)
     repair_one_arm: bool = True
+    #: a repair that moves no joint by this much (rad) while the frame is farther than twice that
+    #: is stuck: the frame steps toward the rest posture instead, by at most retreat_step rad
+    stuck_step: float = 0.02
+    retreat_step: float = 0.2
     resmooth: bool = True  #: smooth a repaired path once more and repair what that brought into contact
     clear_shrink: float = 0.5  #: the previous frame's bend times this is tried first, then that bend
     clear_refine: int = 2  #: bisection steps toward a smaller bend, below the coarse bend that keeps clear
@@ -485,8 +489,41 @@ class Retargeter:
             else:
                 lo = mid
         best = safe + lo * (bad - safe)
-        if bones is None or not self.config.repair_one_arm:
-            return best
+        if bones is not None and self.config.repair_one_arm:
+            best = self._repair_arms(safe, bad, best, bones)
+        if np.abs(best - safe).max() < self.config.stuck_step and np.abs(bad - safe).max() > 2 * self.config.stuck_step:
+            best = self._retreat(safe, best)
+        return best
+
+    def _retreat(self, safe: np.ndarray, stuck: np.ndarray) -> np.ndarray:
+        """A step from ``safe`` toward the rest posture (at most ``retreat_step`` rad for any joint),
+        as far along it as keeps ``repair_margin`` on a free straight path; ``stuck`` if there is
+        none. For a frame whose repair could not move the robot: the straight path to every later
+        frame may be blocked from a pose wedged against the body, and the rest posture is clear of it."""
+        d = self.rest_posture - safe
+        span = np.abs(d).max()
+        if span < 1e-9:
+            return stuck
+        top = min(1.0, self.config.retreat_step / span)
+        col, margin = self.collision, self.config.repair_margin
+
+        def free(s: float) -> bool:
+            q = safe + s * d
+            return not col.in_collision(self.ik.full_q(q), margin=margin) and self._first_hit(safe, q) is None
+
+        if free(top):
+            return safe + top * d
+        lo, hi = 0.0, top
+        for _ in range(self.config.repair_bisections):
+            mid = 0.5 * (lo + hi)
+            if free(mid):
+                lo = mid
+            else:
+                hi = mid
+        return safe + lo * d if lo > 0 else stuck
+
+    def _repair_arms(self, safe: np.ndarray, bad: np.ndarray, best: np.ndarray, bones: np.ndarray) -> np.ndarray:
+        """``best``, or one arm at ``bad`` and the other moved back where that follows ``bones`` better."""
         score = float((self.ik.link_directions(best) * bones).sum(-1).mean())
         for arm in (0, 1):
             q1 = self._repair_one_arm(safe, bad, arm)
