@@ -205,7 +205,7 @@ def test_timed_curve_is_contact_free_where_it_leaves_the_straight_path(rt, real_
     clips = load_dataset(real_data).clips
     # the smoothed paths as they were found, repaired by moving back only (keeping clear re-solves clip 1900)
     config = RetargetConfig.per_frame if paths == "per-frame" else (
-        lambda **kw: RetargetConfig(clear_bends=(), repair_one_arm=False, **kw))
+        lambda **kw: RetargetConfig(clear_bends=(), repair_one_arm=False, stuck_step=0.0, **kw))
     unchecked = Retargeter(robot=rt.robot, config=config(curve_deviation_check=1e9))
     checked = Retargeter(robot=rt.robot, config=config())
 
@@ -598,7 +598,7 @@ def test_a_clip_that_froze_now_moves(rt, real_data):
 
     clip = next(c for c in load_dataset(real_data).clips if c.clip_id == "0003")
     bones = human_bones(clip.action)
-    old = Retargeter(rt.robot, RetargetConfig(clear_bends=(), repair_one_arm=False))
+    old = Retargeter(rt.robot, RetargetConfig(clear_bends=(), repair_one_arm=False, stuck_step=0.0))
     q_old, rep_old, _ = old.solve_frames(clip.action)
     q_new, rep_new, _ = rt.solve_frames(clip.action)
     assert np.ptp(q_old, axis=0).max() < 0.1 and len(rep_old) == len(q_old)  # frozen before
@@ -609,3 +609,48 @@ def test_a_clip_that_froze_now_moves(rt, real_data):
         return float(np.mean([(r.ik.link_directions(x) * b).sum(-1).mean() for x, b in zip(q, bones)]))
 
     assert agreement(rt, q_new) > agreement(old, q_old) + 0.05
+
+
+def test_a_wedged_arm_steps_out_and_acts_the_clip_out(rt, real_data):
+    """data_1830: both forearms swing across the body from the first frame. Moving frames back
+    only, the left arm wedged against the torso after a few frames and every later straight
+    path was blocked: it swung 9 deg (upper arm) and 16 deg (forearm) while the person's swing
+    250 and 280, bone cosine 0.13. A repair that cannot move steps toward the rest posture,
+    after which the later frames are reachable again."""
+    from t2a_model.data import load_dataset
+
+    clip = next(c for c in load_dataset(real_data).clips if c.clip_id == "1830")
+    stuck = Retargeter(rt.robot, RetargetConfig(stuck_step=0.0)).retarget_with_info(clip.action)
+    res = rt.retarget_with_info(clip.action)
+
+    def swing(q):  # deg, per arm and bone: how far the robot's link directions turn over the clip
+        d = np.stack([rt.ik.link_directions(x) for x in q])
+        m = d.mean(0) / np.linalg.norm(d.mean(0), axis=-1, keepdims=True)
+        return 2 * np.degrees(np.arccos(np.clip((d * m).sum(-1), -1, 1))).max(0)
+
+    assert swing(stuck.trajectory.positions)[1].max() < 20  # the left arm wedged
+    assert swing(res.trajectory.positions)[1].min() > 90
+    assert _cosines(rt, clip.action, res.trajectory.positions).mean() > \
+        _cosines(rt, clip.action, stuck.trajectory.positions).mean() + 0.4
+    assert not any(rt.collision.in_collision(rt.ik.full_q(q)) for q in res.trajectory.positions)
+    assert_within_limits(rt, res.trajectory)
+
+
+def test_repaired_frames_follow_the_bones(rt, real_data):
+    """Every 25th dataset clip with at least 8 repaired frames (28 clips): the repaired frames'
+    bone/link cosine (mean of the four bones) averages at least 0.94 (0.958 measured; keeping
+    clear bends the arms near the body by the smallest bend that keeps clear, every arm
+    within the repair margin included), and they stay collision-free."""
+    from t2a_model.data import load_dataset
+
+    cos, n = [], 0
+    for c in load_dataset(real_data).clips[::25]:
+        res = rt.retarget_with_info(c.action)
+        if len(res.repaired_frames) < 8:
+            continue
+        n += 1
+        q = res.trajectory.positions
+        cos.extend(_cosines(rt, c.action, q)[res.repaired_frames])
+        assert not any(rt.collision.in_collision(rt.ik.full_q(q[k])) for k in res.repaired_frames)
+    assert n >= 20, n
+    assert np.mean(cos) >= 0.94, np.mean(cos)

@@ -131,7 +131,7 @@ class RetargetConfig:
     #: both arms move back together, as before this release)
     repair_one_arm: bool = True
     #: a repair that moves no joint by this much (rad) while the frame is farther than twice that
-    #: is stuck: the frame steps toward the rest posture instead, by at most retreat_step rad
+    #: is stuck: the frame steps toward the rest posture instead, by at most retreat_step rad (0: never)
     stuck_step: float = 0.02
     retreat_step: float = 0.2
     resmooth: bool = True  #: smooth a repaired path once more and repair what that brought into contact
@@ -154,7 +154,7 @@ class RetargetConfig:
     def per_frame(cls, **kw) -> "RetargetConfig":
         """The retargeter before issue 11: per-frame IK only, repairs by moving back only, stretch-only time scaling."""
         return cls(**{"acceleration_cost": 0.0, "velocity_cost": 0.0, "time_scaling": "segments", "clear_bends": (),
-                      "repair_one_arm": False, **kw})
+                      "repair_one_arm": False, "stuck_step": 0.0, **kw})
 
 
 TIME_SCALINGS = ("rebalanced", "segments", "uniform")  #: the values of ``RetargetConfig.time_scaling``
