@@ -94,7 +94,7 @@ def test_viewer_module_imports_no_torch_and_no_viser_until_used():
 
 
 def test_console_script_prints_its_usage():
-    script = Path(sys.executable).parent / "t2a-viewer"
+    script = Path(sys.executable).parent / "t2a_viewer"
     assert script.is_file(), f"{script} is missing: reinstall with pip install -e ."
     r = subprocess.run([str(script), "--help"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and r.stdout.startswith("usage:") and "--host" in r.stdout and "--port" in r.stdout, r

@@ -33,9 +33,15 @@ NEAREST = "nearest"  #: the caption lookup of t2a_model.nearest (reads the train
 
 
 def models_dir() -> Path:
-    """``$T2A_MODELS`` if set, else the repository's ``models/`` folder."""
+    """``$T2A_MODELS`` if set, else the repository's ``models/`` folder, else (an installed copy:
+    colcon, or pip without -e) ``<prefix>/share/t2a_baxter/models`` beside ``<prefix>/lib/python3.X``."""
     env = os.environ.get("T2A_MODELS")
-    return Path(env) if env else Path(__file__).resolve().parents[2] / "models"
+    if env:
+        return Path(env)
+    here = Path(__file__).resolve()
+    repo = here.parents[2] / "models"
+    installed = here.parents[4] / "share" / "t2a_baxter" / "models" if len(here.parents) > 4 else repo
+    return installed if not repo.is_dir() and installed.is_dir() else repo
 
 
 class Text2Action:

@@ -1,7 +1,7 @@
 """t2a_language: the Text2Action GAN on every sentence published on /t2a/sentence.
 
     python -m t2a_ros.language_node [--ros-args -p model:=gan -p seed:=-1 -p num_samples:=1]
-    t2a-language [--ros-args ...]  (the same, as a console script)
+    t2a_language [--ros-args ...]  (the same, as a console script; ros2 run t2a_baxter t2a_language under colcon)
 
 Subscribes ``/t2a/sentence`` (std_msgs/String); publishes the generated action on
 ``/t2a/pose_sequence`` (std_msgs/Float32MultiArray, 32 x 24, 10 fps), the skeleton on

@@ -17,7 +17,7 @@ runs; the node keeps one pending pose sequence and a newer one replaces it (the 
 reported ``superseded``). With no ``baxter_bridge`` subscribed to the trajectory topic, a
 published trajectory is reported ``failed`` ("no baxter_bridge node is running").
 
-``python -m t2a_ros.retarget_node`` (or the console script ``t2a-retarget``)
+``python -m t2a_ros.retarget_node`` (or the console script ``t2a_retarget``)
 """
 
 from __future__ import annotations

@@ -355,7 +355,7 @@ def main(args=None) -> int:
 
     from t2a_ros.run import spin_node
 
-    argv = sys.argv if args is None else ["t2a-viewer", *args]
+    argv = sys.argv if args is None else ["t2a_viewer", *args]
     parser = argparse.ArgumentParser(
         prog="python -m t2a_ros.viewer",
         description="Serve a live view of the suite in the browser: Baxter moving with the joint states, the "
