@@ -289,7 +289,8 @@ class Retargeter:
             # smoothed once, not twice), and repair what that brought into contact
             target = raw.copy()
             target[repaired] = q[repaired]
-            q, again, more, near = self._repair_frames(self.ik.smooth_path(target, wa, wv), bones, hints=q)
+            q, again, more, near = self._repair_frames(self.ik.smooth_path(target, wa, wv), bones, hints=q,
+                                                       hinted=set(repaired))
             repaired, pairs = sorted(set(repaired) | set(again)), sorted(set(pairs) | set(more))
         return q, repaired, pairs, near
 
@@ -374,13 +375,15 @@ class Retargeter:
             return qc
         return None
 
-    def _repair_frames(self, frames: np.ndarray, bones: np.ndarray | None = None, hints: np.ndarray | None = None):
+    def _repair_frames(self, frames: np.ndarray, bones: np.ndarray | None = None, hints: np.ndarray | None = None,
+                       hinted: Sequence[int] = ()):
         """``frames`` (T, 14) rad with the self-collisions repaired (step 3 of the module
         docstring): (frames, repaired frame indices, one colliding pair per run of them,
         (T - 1,) bool: segments whose path came within ``repair_margin`` of a contact).
         ``hints`` (T, 14): a frame to take first where one must be repaired, if it keeps the
         repair margin and its path is free (the first pass's result, when a repaired path
-        that was smoothed once more is repaired again)."""
+        that was smoothed once more is repaired again); ``hinted``: the hints known to keep the
+        repair margin (the frames the first pass repaired)."""
         out = frames.copy()
         near = np.zeros(max(len(frames) - 1, 0), dtype=bool)
         if self.collision is None:
@@ -407,7 +410,7 @@ class Retargeter:
                 if not repaired or repaired[-1] != k - 1:  # name the pair once per run of frames
                     pairs.update(col.colliding_pairs(full_q(safe + hit * (q - safe)), first_only=True))
                 clear = None
-                if hints is not None and not self.collision.in_collision(self.ik.full_q(hints[k]), margin=self.config.repair_margin) \
+                if hints is not None and (k in hinted or not col.in_collision(full_q(hints[k]), margin=margin)) \
                         and (k == 0 or self._first_hit(safe, hints[k], safe_near, False) is None):
                     clear = hints[k]
                 elif bones is not None:
