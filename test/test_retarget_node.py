@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -272,3 +273,30 @@ def test_every_blend_route_has_a_status_note():
     from t2a_ros.retarget_node import BLEND_NOTES
 
     assert set(BLEND_NOTES) == set(BlendRoute)
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process, s (/proc/<pid>/stat, fields 14 and 15)."""
+    import os
+
+    fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def test_idle_node_beside_100_hz_joint_states_uses_little_cpu(node_io):
+    """Waiting for work while 100 Hz joint states arrive, the node takes a few percent of a core
+    (1% measured; 7% with the 5 ms polling timer of the previous release). The retargeting runs on
+    a thread of its own: under load, a timer that was due while its own callback ran kept the
+    two-thread executor spinning on a whole core, and requests waited about a second for it
+    (bench/bench_latency.py: first motion p50 ~1 s against 51 ms now)."""
+    from sensor_msgs.msg import JointState
+
+    node, proc, _, state_pub, _ = node_io
+    js = JointState(name=list(ARM_JOINTS), position=[0.0] * 14, velocity=[0.0] * 14, effort=[0.0] * 14)
+    spin_until(node, lambda: False, 1.0)  # start-up done
+    c0, t0 = _cpu_seconds(proc.pid), time.monotonic()
+    while time.monotonic() - t0 < 3.0:
+        state_pub.publish(js)
+        spin_until(node, lambda: False, 0.01)
+    share = (_cpu_seconds(proc.pid) - c0) / (time.monotonic() - t0)
+    assert share < 0.3, f"the idle retarget node used {share:.0%} of a core"

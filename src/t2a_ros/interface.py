@@ -81,8 +81,8 @@ TOPIC_TYPES = {
 #: and clock writers: reliable, keep the last 10 (rclpy's default profile)
 RELIABLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 #: the readers of requests (the language node's sentences, the retarget node's pose sequences):
-#: reliable, 100 deep. Each runs in its own callback group and takes a message at once, so the
-#: queue only holds what arrives while the executor is briefly busy; 10 deep, a loaded machine
+#: reliable, 100 deep. The work runs off the executor (t2a_ros.run.LatestWork), so each reader takes a
+#: message at once and the queue only holds what arrives while the executor is briefly busy; 10 deep, a loaded machine
 #: dropped sentences of a flood before the node saw them, with no status
 REQUEST_READER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
 #: statuses: reliable, a deeper queue (several nodes report per request), volatile

@@ -12,8 +12,8 @@ Requests: every sentence received gets a request id ``<start>-<k>`` (the node's 
 Unix ms, hexadecimal, and a counter from 1; :mod:`t2a_ros.interface`), carried in each of its
 statuses and in its pose sequence (third ``layout.dim``, label ``request:<id>``).
 
-Load: the sentence reader sits in its own callback group of a multi-threaded executor, so it
-takes every sentence at once even while a generation runs (its queue,
+Load: the generation runs on a thread of its own (:class:`t2a_ros.run.LatestWork`), so the
+executor takes every sentence at once even while a generation runs (its queue,
 :data:`t2a_ros.interface.REQUEST_READER_QOS`, 100 deep, only bridges a busy moment); the node
 keeps one pending sentence and a newer one replaces it (the older is reported
 ``superseded``), so a flood never builds a backlog of robot motion: the newest sentence wins,
@@ -36,7 +36,6 @@ from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Point
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor, SetParametersResult
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from std_msgs.msg import ColorRGBA, Float32MultiArray, String
@@ -47,7 +46,7 @@ from t2a_ros.convert import pose_sequence_to_msg
 from t2a_ros.interface import (DOWNSTREAM_TIMEOUT_S, LANGUAGE_NODE, POSE_TOPIC, RELIABLE_QOS, REQUEST_KEY,
                                REQUEST_READER_QOS, RETARGET_NODE, SENTENCE_TOPIC, SKELETON_TOPIC, STATUS_QOS,
                                STATUS_TOPIC)
-from t2a_ros.run import spin_node
+from t2a_ros.run import LatestWork, spin_node
 from t2a_ros.status import StatusReporter, status_values
 
 FPS = 10.0
@@ -115,21 +114,20 @@ class LanguageNode(Node):
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.pose_pub = self.create_publisher(Float32MultiArray, POSE_TOPIC, RELIABLE_QOS)
         self.skeleton_pub = self.create_publisher(MarkerArray, SKELETON_TOPIC, RELIABLE_QOS)
-        # readers in their own group: they run while a generation (default group) runs
-        rx = MutuallyExclusiveCallbackGroup()
+        # the generation runs on a thread of its own: the executor goes on reading sentences and
+        # statuses and drawing the skeleton meanwhile
         self._lock = threading.Lock()
         self._start_id = f"{time.time_ns() // 1_000_000:x}"
         self._received = 0
-        self.pending: tuple[str, str] | None = None  #: (request id, sentence)
         #: request id -> (time.monotonic() of 'generated', sentence): waiting for t2a_retarget's answer
         self.awaiting: dict[str, tuple[float, str]] = {}
-        self.create_subscription(String, SENTENCE_TOPIC, self.on_sentence, REQUEST_READER_QOS, callback_group=rx)
-        self.create_subscription(DiagnosticStatus, STATUS_TOPIC, self.on_status, STATUS_QOS, callback_group=rx)
-        self.create_timer(0.5, self.check_downstream, callback_group=rx)
         self.requests = 0
-        self.create_timer(0.005, self.process_pending)
         self.animation: np.ndarray | None = None  # (T, S, 8, 3) joints being drawn
         self.frame = 0
+        self.work = LatestWork(self.process, self._on_work_error, name="generate")
+        self.create_subscription(String, SENTENCE_TOPIC, self.on_sentence, REQUEST_READER_QOS)
+        self.create_subscription(DiagnosticStatus, STATUS_TOPIC, self.on_status, STATUS_QOS)
+        self.create_timer(0.5, self.check_downstream)
         self.create_timer(1.0 / FPS, self.animate)
 
     def _load(self, model: str):
@@ -162,7 +160,7 @@ class LanguageNode(Node):
         with self._lock:
             self._received += 1
             request = f"{self._start_id}-{self._received}"
-            old, self.pending = self.pending, (request, msg.data)
+        old = self.work.put((request, msg.data))
         if old is not None:
             self.status.report("superseded", f"superseded by request {request} before it was generated",
                                request=old[0], sentence=old[1], reason=f"superseded by request {request}")
@@ -189,11 +187,17 @@ class LanguageNode(Node):
         """A t2a_retarget node subscribes to the pose topic (by name, in the ROS graph)."""
         return any(i.node_name == RETARGET_NODE for i in self.get_subscriptions_info_by_topic(POSE_TOPIC))
 
-    def process_pending(self) -> None:
-        with self._lock:
-            if self.pending is None:
-                return
-            (request, sentence), self.pending = self.pending, None
+    def _on_work_error(self, exc: BaseException) -> None:
+        self.get_logger().error(f"generation failed: {type(exc).__name__}: {exc}")
+
+    def close(self) -> None:
+        work = getattr(self, "work", None)
+        if work is not None:
+            work.close()
+
+    def process(self, item: tuple[str, str]) -> None:
+        """Generate the action of one request (the work thread)."""
+        request, sentence = item
         self.requests += 1
         seed = int(self.get_parameter("seed").value)
         n = int(self.get_parameter("num_samples").value)
@@ -205,13 +209,18 @@ class LanguageNode(Node):
             return
         self.status.report("accepted", "generating an action", request=request, sentence=sentence)
         t0 = time.perf_counter()
-        res = self.model.generate_with_info(sentence, n, seed=None if seed < 0 else seed + self.requests)
+        try:
+            res = self.model.generate_with_info(sentence, n, seed=None if seed < 0 else seed + self.requests)
+        except Exception as exc:  # not the sentence's fault: the request ends, the node goes on
+            why = f"generation failed: {type(exc).__name__}: {exc}"
+            self.status.report("failed", why, request=request, sentence=sentence, reason=why)
+            return
         ms = (time.perf_counter() - t0) * 1000
         with self._lock:
             self.awaiting[request] = (time.monotonic(), sentence)
         self.pose_pub.publish(pose_sequence_to_msg(res.actions[0], request=request))
-        self.animation = pose_to_joints(res.actions).transpose(1, 0, 2, 3)
-        self.frame = 0
+        with self._lock:
+            self.animation, self.frame = pose_to_joints(res.actions).transpose(1, 0, 2, 3), 0
         self.animate()
         extra = {"oov": ",".join(res.oov[0]), "generation_ms": f"{ms:.1f}", "samples": n, "model": self.model.kind}
         unknown = res.oov[0]
@@ -226,17 +235,19 @@ class LanguageNode(Node):
             self.status.report("failed", f"request failed: {why}", request=request, sentence=sentence, reason=why)
 
     def animate(self) -> None:
-        if self.animation is None:
-            return
-        i = min(self.frame, len(self.animation) - 1)
-        self.skeleton_pub.publish(skeleton_markers(self.animation[i], self.get_clock().now().to_msg()))
-        self.frame += 1
-        if self.frame >= len(self.animation):
-            self.animation = None  # hold the last frame in RViz; stop publishing
+        with self._lock:  # the executor's timer and the work thread both draw
+            if self.animation is None:
+                return
+            i = min(self.frame, len(self.animation) - 1)
+            joints = self.animation[i]
+            self.frame += 1
+            if self.frame >= len(self.animation):
+                self.animation = None  # hold the last frame in RViz; stop publishing
+        self.skeleton_pub.publish(skeleton_markers(joints, self.get_clock().now().to_msg()))
 
 
 def main(args=None) -> int:
-    return spin_node(LanguageNode, args, threads=2)
+    return spin_node(LanguageNode, args)
 
 
 if __name__ == "__main__":

@@ -11,9 +11,9 @@ input is bad (nothing is published then). All logic lives in
 Requests: the request id comes with the pose sequence (third ``layout.dim``, label
 ``request:<id>``) and leaves in the trajectory's ``header.frame_id`` (``request:<id>``); every
 status carries it and the sentence (learnt from the language node's statuses,
-:class:`t2a_ros.status.SentenceBook`). The pose reader (:data:`t2a_ros.interface.REQUEST_READER_QOS`)
-runs in its own callback group, so it takes every pose sequence at once while a retargeting
-runs; the node keeps one pending pose sequence and a newer one replaces it (the older is
+:class:`t2a_ros.status.SentenceBook`). The retargeting runs on a thread of its own (:class:`t2a_ros.run.LatestWork`), so the pose
+reader (:data:`t2a_ros.interface.REQUEST_READER_QOS`) takes every pose sequence at once while a
+retargeting runs; the node keeps one pending pose sequence and a newer one replaces it (the older is
 reported ``superseded``). With no ``baxter_bridge`` subscribed to the trajectory topic, a
 published trajectory is reported ``failed`` ("no baxter_bridge node is running").
 
@@ -23,12 +23,10 @@ published trajectory is reported ``failed`` ("no baxter_bridge node is running")
 from __future__ import annotations
 
 import sys
-import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -40,7 +38,7 @@ from baxter_sim.retarget import (ACCELERATION_LIMIT_RANGE, VELOCITY_SAFETY_RANGE
 from t2a_ros.convert import msg_to_pose_sequence, pose_sequence_request, trajectory_to_msg
 from t2a_ros.interface import (BRIDGE_NODE, JOINT_STATES_LATEST_QOS, JOINT_STATES_TOPIC, POSE_TOPIC, RELIABLE_QOS,
                                REQUEST_READER_QOS, RETARGET_NODE, SENTENCE_WAIT_S, TRAJECTORY_TOPIC)
-from t2a_ros.run import spin_node
+from t2a_ros.run import LatestWork, spin_node
 from t2a_ros.status import SentenceBook, StatusReporter
 
 _DETOUR = ": the straight path from the start collides)"
@@ -84,16 +82,12 @@ class RetargetNode(Node):
         self.status = StatusReporter(self)
         self.latest_state: dict[str, float] | None = None
         self.pub = self.create_publisher(JointTrajectory, TRAJECTORY_TOPIC, RELIABLE_QOS)
-        # readers in their own group: they run while a retargeting (the default group) runs
-        rx = MutuallyExclusiveCallbackGroup()
-        self._lock = threading.Lock()
-        self.pending: Float32MultiArray | None = None
-        self.sentences = SentenceBook(self, callback_group=rx)
-        self.create_subscription(JointState, JOINT_STATES_TOPIC, self.on_joint_state, JOINT_STATES_LATEST_QOS,
-                                 callback_group=rx)
-        self.create_subscription(Float32MultiArray, POSE_TOPIC, self.on_pose_message, REQUEST_READER_QOS,
-                                 callback_group=rx)
-        self.create_timer(0.005, self.process_pending)
+        # the retargeting runs on a thread of its own: the executor goes on reading joint states,
+        # statuses and newer pose sequences meanwhile
+        self.work = LatestWork(self.on_pose_sequence, self._on_work_error, name="retarget")
+        self.sentences = SentenceBook(self)
+        self.create_subscription(JointState, JOINT_STATES_TOPIC, self.on_joint_state, JOINT_STATES_LATEST_QOS)
+        self.create_subscription(Float32MultiArray, POSE_TOPIC, self.on_pose_message, REQUEST_READER_QOS)
         self.get_logger().info(f"ready: {POSE_TOPIC} -> {TRAJECTORY_TOPIC}")
 
     def on_set_parameters(self, params) -> SetParametersResult:
@@ -121,19 +115,20 @@ class RetargetNode(Node):
         return state
 
     def on_pose_message(self, msg: Float32MultiArray) -> None:
-        with self._lock:
-            old, self.pending = self.pending, msg
+        old = self.work.put(msg)
         if old is not None:
             request, new = pose_sequence_request(old), pose_sequence_request(msg)
             why = f"superseded by {f'request {new}' if new else 'a newer pose sequence'} before it was retargeted"
             self.status.report("superseded", why, request=request, sentence=self.sentences.sentence(request),
                                reason=why)
 
-    def process_pending(self) -> None:
-        with self._lock:
-            msg, self.pending = self.pending, None
-        if msg is not None:
-            self.on_pose_sequence(msg)
+    def _on_work_error(self, exc: BaseException) -> None:
+        self.get_logger().error(f"retargeting failed: {type(exc).__name__}: {exc}")
+
+    def close(self) -> None:
+        work = getattr(self, "work", None)
+        if work is not None:
+            work.close()
 
     def bridge_running(self) -> bool:
         """A baxter_bridge subscribes to the trajectory topic (by name, in the ROS graph)."""
@@ -153,6 +148,10 @@ class RetargetNode(Node):
             self.status.report("rejected", f"bad pose sequence: {exc}", reason=str(exc), request=request,
                                sentence=sentence)
             return
+        except Exception as exc:  # not the message's fault: the request ends, the node goes on
+            why = f"retargeting failed: {type(exc).__name__}: {exc}"
+            self.status.report("failed", why, reason=why, request=request, sentence=sentence)
+            return
         traj, route = res.trajectory, res.blend_route
         self.pub.publish(trajectory_to_msg(traj, request=request))
         self.status.report(
@@ -171,7 +170,7 @@ class RetargetNode(Node):
 
 
 def main(args=None) -> int:
-    return spin_node(RetargetNode, args, threads=2)
+    return spin_node(RetargetNode, args)
 
 
 if __name__ == "__main__":

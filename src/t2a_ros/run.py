@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import signal
+import threading
 from typing import Callable
 
 import rclpy
@@ -59,3 +60,50 @@ def spin_node(factory: Callable[[], "rclpy.node.Node"], args=None, threads: int 
         if rclpy.ok():
             rclpy.try_shutdown()
     return code
+
+
+class LatestWork:
+    """The newest item handed in, handled on a thread of its own, outside the executor.
+
+    A long handler (a generation, a retargeting) then runs while the node's executor goes on
+    reading messages, with no polling timer (a 5 ms timer beside 100 Hz joint states kept
+    rclpy's executor busy on a whole core, and the requests waited for it). :meth:`put`
+    replaces an item that is still waiting and returns it (the caller reports it superseded),
+    else None. An exception in the handler is passed to ``on_error`` and the thread goes on.
+    """
+
+    def __init__(self, handler: Callable[[object], None], on_error: Callable[[BaseException], None],
+                 name: str = "work"):
+        self._handler, self._on_error = handler, on_error
+        self._cond = threading.Condition()
+        self._item, self._waiting, self._stop = None, False, False
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def put(self, item):
+        with self._cond:
+            old = self._item if self._waiting else None
+            self._item, self._waiting = item, True
+            self._cond.notify()
+        return old
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._waiting or self._stop)
+                if self._stop:
+                    return
+                item, self._item, self._waiting = self._item, None, False
+            try:
+                self._handler(item)
+            except Exception as exc:  # a bad message never takes the node down
+                self._on_error(exc)
+
+    def close(self, timeout: float = 10.0) -> None:
+        """Stop after the item being handled (a waiting one is dropped)."""
+        with self._cond:
+            self._stop = True
+            self._cond.notify()
+        if self._thread is not threading.current_thread():
+            self._thread.join(timeout)
+
