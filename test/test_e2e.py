@@ -85,10 +85,10 @@ class Probe:
         # falls behind replaces the oldest (the suite's own readers need no such depth)
         status_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000, reliability=STATUS_QOS.reliability,
                                 durability=STATUS_QOS.durability)
-        node.create_subscription(DiagnosticStatus, "/t2a/status", self._on_status, status_qos)
+        self.status_sub = node.create_subscription(DiagnosticStatus, "/t2a/status", self._on_status, status_qos)
         node.create_subscription(JointState, "/baxter/joint_states", self._on_state,
                                  QoSProfile(depth=200, reliability=ReliabilityPolicy.BEST_EFFORT))
-        node.create_subscription(JointTrajectory, "/baxter/joint_trajectory", self._on_traj, reliable)
+        self.traj_sub = node.create_subscription(JointTrajectory, "/baxter/joint_trajectory", self._on_traj, reliable)
 
     def _on_status(self, msg):
         self.status.append((time.monotonic(), msg.name, status_values(msg), msg.message))
@@ -152,9 +152,10 @@ def suite(_rclpy_session, tmp_path_factory):
         probe.procs = procs
         probe.logs = logs
 
-        def up():
+        def up():  # matched at the DDS level (a graph count can come first; a volatile writer's
+            # statuses published before the match never reach this reader)
             return (len(probe.states) > 10 and probe.pub.get_subscription_count() > 0
-                    and node.count_publishers("/t2a/status") >= 3
+                    and probe.status_sub.get_publisher_count() >= 3 and probe.traj_sub.get_publisher_count() >= 1
                     and node.count_subscribers("/t2a/pose_sequence") >= 1 and "loaded" in procs["language"].output())
         ok = spin_until(node, lambda: up() or not all(p.alive() for p in procs.values()), 60)
         assert ok and all(p.alive() for p in procs.values()), "suite did not come up:\n" + "\n".join(
