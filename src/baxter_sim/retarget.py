@@ -499,31 +499,35 @@ class Retargeter:
         return best
 
     def _retreat(self, safe: np.ndarray, stuck: np.ndarray) -> np.ndarray:
-        """A step from ``safe`` toward the rest posture (at most ``retreat_step`` rad for any joint),
-        as far along it as keeps ``repair_margin`` on a free straight path; ``stuck`` if there is
-        none. For a frame whose repair could not move the robot: the straight path to every later
-        frame may be blocked from a pose wedged against the body, and the rest posture is clear of it."""
-        d = self.rest_posture - safe
-        span = np.abs(d).max()
-        if span < 1e-9:
-            return stuck
-        top = min(1.0, self.config.retreat_step / span)
-        col, margin = self.collision, self.config.repair_margin
+        """A step from ``safe`` toward the rest posture (at most ``retreat_step`` rad for any joint):
+        both arms, else the right or the left arm alone (the other held), as far along it as keeps
+        ``repair_margin`` on a free straight path; ``stuck`` if none moves. For a frame whose repair
+        could not move the robot: from a pose wedged against the body the straight path to every
+        later frame may be blocked, and the rest posture is clear of it."""
+        col, margin, n = self.collision, self.config.repair_margin, len(safe) // 2
 
-        def free(s: float) -> bool:
-            q = safe + s * d
+        def free(q: np.ndarray) -> bool:
             return not col.in_collision(self.ik.full_q(q), margin=margin) and self._first_hit(safe, q) is None
 
-        if free(top):
-            return safe + top * d
-        lo, hi = 0.0, top
-        for _ in range(self.config.repair_bisections):
-            mid = 0.5 * (lo + hi)
-            if free(mid):
-                lo = mid
-            else:
-                hi = mid
-        return safe + lo * d if lo > 0 else stuck
+        for arms in (slice(0, 2 * n), slice(0, n), slice(n, 2 * n)):
+            d = np.zeros_like(safe)
+            d[arms] = self.rest_posture[arms] - safe[arms]
+            span = np.abs(d).max()
+            if span < 1e-9:
+                continue
+            top = min(1.0, self.config.retreat_step / span)
+            if free(safe + top * d):
+                return safe + top * d
+            lo, hi = 0.0, top
+            for _ in range(self.config.repair_bisections):
+                mid = 0.5 * (lo + hi)
+                if free(safe + mid * d):
+                    lo = mid
+                else:
+                    hi = mid
+            if lo * span >= self.config.stuck_step:
+                return safe + lo * d
+        return stuck
 
     def _repair_arms(self, safe: np.ndarray, bad: np.ndarray, best: np.ndarray, bones: np.ndarray) -> np.ndarray:
         """``best``, or one arm at ``bad`` and the other moved back where that follows ``bones`` better."""
