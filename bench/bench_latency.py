@@ -129,7 +129,7 @@ def main(argv=None) -> int:
                            for m in [re.search(r"in ([0-9.]+) ms", e.message)] if m), float("nan"))
             row = {"sentence": sentence, "ok": o.first_motion is not None,
                    "motion_ms": (o.first_motion or float("nan")) * 1e3,
-                   **{f"{k}_ms": o.stages.get(k, float("nan")) * 1e3 for k in ("accepted", "generated", "executing")},
+                   **{f"{k}_ms": o.stages.get(k, float("nan")) * 1e3 for k in ("accepted", "generated", "retargeted", "executing")},
                    "generation_ms": gen_ms, "retarget_ms": ret_ms}
             rows.append(row)
             print(f"{i + 1:3d} {row['motion_ms']:7.1f} ms  (accepted {row['accepted_ms']:5.1f}, generated "
@@ -154,7 +154,7 @@ def main(argv=None) -> int:
     print(f"  p50 {percentile(lat, 50):.1f} ms   p95 {percentile(lat, 95):.1f} ms   max {max(lat, default=float('nan')):.1f} ms"
           f"   (target p95 <= {TARGET_P95_MS:.0f} ms: {'met' if percentile(lat, 95) <= TARGET_P95_MS else 'NOT met'})")
     print("  median stage arrival after publishing: " + ", ".join(
-        f"{k} {np.nanmedian([r[f'{k}_ms'] for r in ok]):.1f} ms" for k in ("accepted", "generated", "executing"))
+        f"{k} {np.nanmedian([r[f'{k}_ms'] for r in ok]):.1f} ms" for k in ("accepted", "generated", "retargeted", "executing"))
         + f", first motion {np.nanmedian(lat):.1f} ms")
     print(f"  median work inside the nodes: generation {np.nanmedian([r['generation_ms'] for r in ok]):.1f} ms, "
           f"retargeting {np.nanmedian([r['retarget_ms'] for r in ok]):.1f} ms")
