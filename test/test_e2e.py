@@ -34,6 +34,10 @@ GAN = MODELS / "t2a_gan"
 NODES = {"bridge": "t2a_ros.bridge_node", "retarget": "t2a_ros.retarget_node", "language": "t2a_ros.language_node"}
 
 
+def reliable_qos() -> QoSProfile:
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
 def need_model():
     if not (GAN / "model.safetensors").is_file():
         pytest.skip(f"the shipped model {GAN} is not there yet (models/t2a_gan is committed after training)")
@@ -160,6 +164,21 @@ def suite(_rclpy_session, tmp_path_factory):
         ok = spin_until(node, lambda: up() or not all(p.alive() for p in procs.values()), 60)
         assert ok and all(p.alive() for p in procs.values()), "suite did not come up:\n" + "\n".join(
             f"--- {k}:\n{p.output()[-3000:]}" for k, p in procs.items())
+        # matched counts can include the writers of an earlier test's nodes that discovery has not
+        # dropped yet: hear each node's own status first (a rejected empty sentence, a rejected
+        # malformed pose sequence), sent again each second until it arrives
+        from std_msgs.msg import Float32MultiArray
+
+        poses = node.create_publisher(Float32MultiArray, "/t2a/pose_sequence", reliable_qos())
+        for who, send in (("t2a_language", lambda: probe.pub.publish(String(data=""))),
+                          ("t2a_retarget", lambda: poses.publish(Float32MultiArray(data=[1.0])))):
+            t0 = time.monotonic()
+            for _ in range(20):
+                send()
+                if spin_until(node, lambda: probe.events(t0, who, "rejected"), 1.0):
+                    break
+            assert probe.events(t0, who, "rejected"), f"no status heard from {who}:\n{procs[who.split('_')[1]].output()}"
+        node.destroy_publisher(poses)
         yield probe
     finally:
         for p in procs.values():

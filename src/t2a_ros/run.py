@@ -27,16 +27,29 @@ def spin_node(factory: Callable[[], "rclpy.node.Node"], args=None, threads: int 
     # rclpy's and never run while the main thread waits in rcl_wait (an idle node with no
     # timer and no message would not exit); left to rclpy alone, SIGTERM kills the process
     # without cleanup (exit -15). Installed before, it runs after rclpy's has woken spin().
+    # While the node is being built (imports, a model loading) a stop is only noted and acted on
+    # once it is built: a KeyboardInterrupt raised inside a native call that checks for signals
+    # (torch, pybind11) aborted the process (exit -6, "terminate called after throwing
+    # pybind11::error_already_set") instead of stopping it.
+    building, stop = [True], [False]
+
     def _term(signum, frame):
+        if building[0]:
+            stop[0] = True
+            return
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _term)
+    signal.signal(signal.SIGINT, _term)
     rclpy.init(args=args)
     node = None
     executor = None
     code = 0
     try:
         node = factory()
+        building[0] = False
+        if stop[0]:
+            raise KeyboardInterrupt
         if threads > 1:
             executor = MultiThreadedExecutor(num_threads=threads)
         rclpy.spin(node, executor=executor)
@@ -50,6 +63,7 @@ def spin_node(factory: Callable[[], "rclpy.node.Node"], args=None, threads: int 
         # a signal shut the context down while the node was being built (its next
         # create_publisher raised RCLError "context is invalid"): a clean stop, not a crash
     finally:
+        building[0] = False
         if executor is not None:
             executor.shutdown(timeout_sec=5.0)
         if node is not None:
