@@ -15,11 +15,10 @@ it runs, ``baxter_sim.safety.DEFAULT_TOLERANCES`` (path and goal tolerances, rad
 
 Status on ``/t2a/status``, values ``request`` (the request id from the trajectory's
 ``header.frame_id`` ``request:<id>``; empty for a trajectory of no request), ``sentence``
-(learnt from the language node's statuses, :class:`t2a_ros.status.SentenceBook`, whose
-reader runs in its own callback group; a trajectory of a request whose sentence is not known
-yet waits at most :data:`t2a_ros.interface.SENTENCE_WAIT_S` s for it),
-``trajectory`` (the bridge's own id) and ``outcome``; every trajectory received ends with
-``done`` or ``rejected``:
+(learnt from the language node's statuses, :class:`t2a_ros.status.SentenceBook`; a trajectory
+of a request whose sentence is not known yet waits at most :data:`t2a_ros.interface.SENTENCE_WAIT_S`
+s for it, on the check thread), ``trajectory`` (the bridge's own id) and ``outcome``; every
+trajectory received ends with ``done``, ``rejected`` or ``superseded``:
 
 * ``accepted`` (OK) for a trajectory stamped in the future: "scheduled for t=..." with
   ``start_time`` (s, the clock in use); stamps more than :data:`SCHEDULE_HORIZON` s ahead
@@ -28,7 +27,9 @@ yet waits at most :data:`t2a_ros.interface.SENTENCE_WAIT_S` s for it),
 * ``done``: outcome ``succeeded`` (OK), ``preempted`` (WARN: replaced by a newer one) or
   ``aborted`` (ERROR: a tracking tolerance exceeded, ``reason`` says which; the robot holds
   where it is);
-* ``rejected`` (ERROR) with the ``reason`` when it is invalid (the robot keeps holding).
+* ``rejected`` (ERROR) with the ``reason`` when it is invalid (the robot keeps holding);
+* ``superseded`` (WARN) when a newer trajectory arrived before it was checked (trajectories are
+  checked one at a time, on a thread of their own, the newest first).
 
 Parameters (a set at run time takes effect at once or is refused with a reason; out of
 range at start-up: exit code 2):
@@ -43,7 +44,9 @@ range at start-up: exit code 2):
   time_step (double, 0.001, 0.0001 to 0.05)  physics step, s; read-only
 
 Physics runs in its own thread (:class:`baxter_sim.runner.RealTimeRunner`), which also
-publishes the joint states between steps; the executor only handles incoming messages.
+publishes the joint states between steps; a reporter thread turns its trajectory events into
+statuses (a status write that blocks, on a reader that died, never holds the physics); the
+executor only handles incoming messages.
 A trajectory whose ``header.stamp`` is zero starts now; a stamp in the future (in the clock
 in use) delays the start; a stamp in the past starts it now. The start is fixed on the
 simulation's own clock when the trajectory arrives, so nothing that happens to a ROS clock
@@ -52,12 +55,12 @@ later can hold it back; the clock in use cannot change while the node runs.
 
 from __future__ import annotations
 
+import queue
 import sys
 import threading
 import time
 
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -75,7 +78,7 @@ from .convert import trajectory_arrays, trajectory_request
 from .interface import (BRIDGE_NODE, CLOCK_TOPIC, JOINT_STATES_TOPIC, SENTENCE_WAIT_S, TOPIC_QOS, TRAJECTORY_TOPIC,
                         Outcome)
 from .rostime import seconds, time_msg
-from .run import spin_node
+from .run import LatestWork, spin_node
 from .status import SentenceBook, StatusReporter
 
 #: s: a trajectory stamped farther ahead than this is rejected
@@ -141,17 +144,23 @@ class BridgeNode(Node):
         for line in self.sim.native_output:  # pybullet's own output while it loaded the URDF
             self.get_logger().debug(f"pybullet: {line}")
         self.status = StatusReporter(self)
-        # the status reader in its own group (a two-thread executor): a trajectory can wait for its sentence
-        self.sentences = SentenceBook(self, callback_group=MutuallyExclusiveCallbackGroup())
-        # trajectory id -> request id; the executor thread writes it under this lock around
+        # the status reader: the check thread waits on it for a trajectory's sentence
+        self.sentences = SentenceBook(self)
+        # trajectory id -> request id; the check thread writes it under this lock around
         # sim.execute, so the physics thread's report of the start finds it
         self._req_lock = threading.Lock()
         self._requests: dict[int, str] = {}
         self.pub_states = self.create_publisher(JointState, self.JOINT_STATES_TOPIC, TOPIC_QOS[JOINT_STATES_TOPIC])
         self.pub_clock = (self.create_publisher(Clock, self.CLOCK_TOPIC, TOPIC_QOS[CLOCK_TOPIC])
                           if self.sim_time else None)
+        # trajectories are checked on a thread of their own, the newest first: one that is still waiting
+        # when a newer one arrives is superseded (a flood never builds a backlog of checks)
+        self.traj_work = LatestWork(self._check_and_execute, self.get_logger(), name="trajectory check")
         self.create_subscription(JointTrajectory, self.TRAJECTORY_TOPIC, self._on_trajectory,
                                  TOPIC_QOS[TRAJECTORY_TOPIC])
+        self._events: queue.SimpleQueue = queue.SimpleQueue()
+        self._reporter = threading.Thread(target=self._report_events, name="reporter", daemon=True)
+        self._reporter.start()
         self.runner = RealTimeRunner(self.sim, real_time=bool(self.get_parameter("real_time").value),
                                      tick_period=1.0 / rate, on_tick=self._on_tick)
         self.runner.start()
@@ -206,6 +215,12 @@ class BridgeNode(Node):
         return {"request": request, "sentence": self.sentences.sentence(request, wait=wait)}
 
     def _on_trajectory(self, msg: JointTrajectory) -> None:
+        old = self.traj_work.put(msg)
+        if old is not None:
+            why = "superseded by a newer trajectory before it was checked"
+            self.status.report("superseded", f"trajectory {why}", reason=why, **self._request(trajectory_request(old)))
+
+    def _check_and_execute(self, msg: JointTrajectory) -> None:
         # learn the sentence now (waiting at most SENTENCE_WAIT_S): the physics thread's reports only look it up
         req = self._request(trajectory_request(msg), wait=SENTENCE_WAIT_S)
         try:
@@ -253,10 +268,15 @@ class BridgeNode(Node):
         js.velocity = st.velocity.tolist()
         js.effort = st.effort.tolist()
         self.pub_states.publish(js)
-        for ev in sim.take_events():
+        for ev in sim.take_events():  # reported by the reporter thread: a status write that blocks
+            self._events.put(ev)       # (a reader that died) must not hold the physics and the joint states
+
+    def _report_events(self) -> None:
+        """The reporter thread: the trajectories' events as statuses, in order; None stops it."""
+        while (ev := self._events.get()) is not None:
             try:
                 self._report(ev)
-            except Exception as exc:  # a reporting problem must not stop the physics
+            except Exception as exc:  # a reporting problem must not stop the reports
                 self.get_logger().error(f"could not report {ev.kind} of trajectory {ev.id}: {exc!r}")
 
     #: the simulator's end event -> the status outcome and level
@@ -292,16 +312,23 @@ class BridgeNode(Node):
             raise SystemExit(1)
 
     def close(self) -> None:
+        work = getattr(self, "traj_work", None)
+        if work is not None:
+            work.close()
         runner = getattr(self, "runner", None)
         if runner is not None:
             runner.stop()
+        reporter = getattr(self, "_reporter", None)
+        if reporter is not None:
+            self._events.put(None)
+            reporter.join(timeout=5.0)
         sim = getattr(self, "sim", None)
         if sim is not None:
             sim.close()
 
 
 def main(args=None):
-    return spin_node(BridgeNode, args, threads=2)
+    return spin_node(BridgeNode, args)
 
 
 if __name__ == "__main__":

@@ -124,7 +124,7 @@ class LanguageNode(Node):
         self.requests = 0
         self.animation: np.ndarray | None = None  # (T, S, 8, 3) joints being drawn
         self.frame = 0
-        self.work = LatestWork(self.process, self._on_work_error, name="generate")
+        self.work = LatestWork(self.process, self.get_logger(), name="generation")
         self.create_subscription(String, SENTENCE_TOPIC, self.on_sentence, REQUEST_READER_QOS)
         self.create_subscription(DiagnosticStatus, STATUS_TOPIC, self.on_status, STATUS_QOS)
         self.create_timer(0.5, self.check_downstream)
@@ -186,9 +186,6 @@ class LanguageNode(Node):
     def retarget_running(self) -> bool:
         """A t2a_retarget node subscribes to the pose topic (by name, in the ROS graph)."""
         return any(i.node_name == RETARGET_NODE for i in self.get_subscriptions_info_by_topic(POSE_TOPIC))
-
-    def _on_work_error(self, exc: BaseException) -> None:
-        self.get_logger().error(f"generation failed: {type(exc).__name__}: {exc}")
 
     def close(self) -> None:
         work = getattr(self, "work", None)

@@ -84,7 +84,7 @@ class RetargetNode(Node):
         self.pub = self.create_publisher(JointTrajectory, TRAJECTORY_TOPIC, RELIABLE_QOS)
         # the retargeting runs on a thread of its own: the executor goes on reading joint states,
         # statuses and newer pose sequences meanwhile
-        self.work = LatestWork(self.on_pose_sequence, self._on_work_error, name="retarget")
+        self.work = LatestWork(self.on_pose_sequence, self.get_logger(), name="retargeting")
         self.sentences = SentenceBook(self)
         self.create_subscription(JointState, JOINT_STATES_TOPIC, self.on_joint_state, JOINT_STATES_LATEST_QOS)
         self.create_subscription(Float32MultiArray, POSE_TOPIC, self.on_pose_message, REQUEST_READER_QOS)
@@ -121,9 +121,6 @@ class RetargetNode(Node):
             why = f"superseded by {f'request {new}' if new else 'a newer pose sequence'} before it was retargeted"
             self.status.report("superseded", why, request=request, sentence=self.sentences.sentence(request),
                                reason=why)
-
-    def _on_work_error(self, exc: BaseException) -> None:
-        self.get_logger().error(f"retargeting failed: {type(exc).__name__}: {exc}")
 
     def close(self) -> None:
         work = getattr(self, "work", None)

@@ -83,12 +83,12 @@ class LatestWork:
     reading messages, with no polling timer (a 5 ms timer beside 100 Hz joint states kept
     rclpy's executor busy on a whole core, and the requests waited for it). :meth:`put`
     replaces an item that is still waiting and returns it (the caller reports it superseded),
-    else None. An exception in the handler is passed to ``on_error`` and the thread goes on.
+    else None. An exception in the handler is logged on ``logger`` ("<name> failed: ...") and
+    the thread goes on.
     """
 
-    def __init__(self, handler: Callable[[object], None], on_error: Callable[[BaseException], None],
-                 name: str = "work"):
-        self._handler, self._on_error = handler, on_error
+    def __init__(self, handler: Callable[[object], None], logger, name: str = "work"):
+        self._handler, self._logger, self._name = handler, logger, name
         self._cond = threading.Condition()
         self._item, self._waiting, self._stop = None, False, False
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
@@ -111,7 +111,7 @@ class LatestWork:
             try:
                 self._handler(item)
             except Exception as exc:  # a bad message never takes the node down
-                self._on_error(exc)
+                self._logger.error(f"{self._name} failed: {type(exc).__name__}: {exc}")
 
     def close(self, timeout: float = 10.0) -> None:
         """Stop after the item being handled (a waiting one is dropped)."""
