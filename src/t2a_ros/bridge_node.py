@@ -45,8 +45,8 @@ range at start-up: exit code 2):
 
 Physics runs in its own thread (:class:`baxter_sim.runner.RealTimeRunner`), which also
 publishes the joint states between steps; a reporter thread turns its trajectory events into
-statuses (a status write that blocks, on a reader that died, never holds the physics); the
-executor only handles incoming messages.
+statuses (so that reporting never delays a physics step); trajectories are checked on a thread
+of their own; the executor only handles incoming messages.
 A trajectory whose ``header.stamp`` is zero starts now; a stamp in the future (in the clock
 in use) delays the start; a stamp in the past starts it now. The start is fixed on the
 simulation's own clock when the trajectory arrives, so nothing that happens to a ROS clock
@@ -268,8 +268,8 @@ class BridgeNode(Node):
         js.velocity = st.velocity.tolist()
         js.effort = st.effort.tolist()
         self.pub_states.publish(js)
-        for ev in sim.take_events():  # reported by the reporter thread: a status write that blocks
-            self._events.put(ev)       # (a reader that died) must not hold the physics and the joint states
+        for ev in sim.take_events():  # reported by the reporter thread: publishing statuses
+            self._events.put(ev)       # (and waiting on the sentence book) stays off the physics thread
 
     def _report_events(self) -> None:
         """The reporter thread: the trajectories' events as statuses, in order; None stops it."""
