@@ -268,8 +268,8 @@ class BridgeNode(Node):
         js.velocity = st.velocity.tolist()
         js.effort = st.effort.tolist()
         self.pub_states.publish(js)
-        for ev in sim.take_events():  # reported by the reporter thread: publishing statuses
-            self._events.put(ev)       # (and waiting on the sentence book) stays off the physics thread
+        for ev in sim.take_events():  # reported by the reporter thread: publishing statuses stays
+            self._events.put(ev)       # off the physics thread
 
     def _report_events(self) -> None:
         """The reporter thread: the trajectories' events as statuses, in order; None stops it."""
