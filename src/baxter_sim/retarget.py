@@ -483,14 +483,8 @@ class Retargeter:
         repair margin too). The path from ``safe`` up to ``hit`` passed the check. So the
         repair cannot fail; at worst it returns ``safe``.
         """
-        col = self.collision
-        lo, hi = 0.0, hit  # lo is free, hi collides
-        for _ in range(self.config.repair_bisections):
-            mid = 0.5 * (lo + hi)
-            if col.in_collision(self.ik.full_q(safe + mid * (bad - safe)), margin=self.config.repair_margin):
-                hi = mid
-            else:
-                lo = mid
+        col, margin = self.collision, self.config.repair_margin
+        lo = self._last_free(lambda s: not col.in_collision(self.ik.full_q(safe + s * (bad - safe)), margin=margin), hit)
         best = safe + lo * (bad - safe)
         if bones is not None and self.config.repair_one_arm:
             best = self._repair_arms(safe, bad, best, bones)
@@ -518,13 +512,7 @@ class Retargeter:
             top = min(1.0, self.config.retreat_step / span)
             if free(safe + top * d):
                 return safe + top * d
-            lo, hi = 0.0, top
-            for _ in range(self.config.repair_bisections):
-                mid = 0.5 * (lo + hi)
-                if free(safe + mid * d):
-                    lo = mid
-                else:
-                    hi = mid
+            lo = self._last_free(lambda s: free(safe + s * d), top)
             if lo * span >= self.config.stuck_step:
                 return safe + lo * d
         return stuck
@@ -558,14 +546,19 @@ class Retargeter:
 
         if not free(frame(0.0)):
             return None
-        lo, hi = 0.0, 1.0  # lo is free; hi is not (else the whole frame would have been)
+        return frame(self._last_free(lambda s: free(frame(s)), 1.0))  # 1.0 is not free, else the frame would be
+
+    def _last_free(self, free, hi: float) -> float:
+        """Bisection (``repair_bisections`` steps) on [0, ``hi``], 0 free and ``hi`` not: the last
+        fraction found free."""
+        lo = 0.0
         for _ in range(self.config.repair_bisections):
             mid = 0.5 * (lo + hi)
-            if free(frame(mid)):
+            if free(mid):
                 lo = mid
             else:
                 hi = mid
-        return frame(lo)
+        return lo
 
     _CURVE_S = np.array([0.25, 0.5, 0.75])
 

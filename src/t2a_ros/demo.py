@@ -142,11 +142,10 @@ def record(sentence: str, *, model: str | None, seed: int | None, domain_id: int
 def _wait_recorder(follower, suite: Suite, up: threading.Event, timeout: float = 30.0) -> None:
     """Until the recorder has said it records and this process sees its subscriptions."""
     from t2a_ros.record import suite_topics
+    from t2a_ros.run import subscribes
 
     def subscribed() -> bool:
-        node = follower.node
-        return up.is_set() and all(any(i.node_name == RECORDER for i in node.get_subscriptions_info_by_topic(t))
-                                   for t in suite_topics())
+        return up.is_set() and all(subscribes(follower.node, RECORDER, t) for t in suite_topics())
 
     follower.spin_until(lambda: subscribed() or bool(suite.exited()), timeout)
     if suite.exited():

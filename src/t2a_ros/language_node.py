@@ -46,7 +46,7 @@ from t2a_ros.convert import pose_sequence_to_msg
 from t2a_ros.interface import (DOWNSTREAM_TIMEOUT_S, LANGUAGE_NODE, POSE_TOPIC, RELIABLE_QOS, REQUEST_KEY,
                                REQUEST_READER_QOS, RETARGET_NODE, SENTENCE_TOPIC, SKELETON_TOPIC, STATUS_QOS,
                                STATUS_TOPIC)
-from t2a_ros.run import LatestWork, spin_node
+from t2a_ros.run import LatestWork, spin_node, subscribes
 from t2a_ros.status import StatusReporter, status_values
 
 FPS = 10.0
@@ -185,7 +185,7 @@ class LanguageNode(Node):
 
     def retarget_running(self) -> bool:
         """A t2a_retarget node subscribes to the pose topic (by name, in the ROS graph)."""
-        return any(i.node_name == RETARGET_NODE for i in self.get_subscriptions_info_by_topic(POSE_TOPIC))
+        return subscribes(self, RETARGET_NODE, POSE_TOPIC)
 
     def close(self) -> None:
         work = getattr(self, "work", None)

@@ -38,7 +38,7 @@ from baxter_sim.retarget import (ACCELERATION_LIMIT_RANGE, VELOCITY_SAFETY_RANGE
 from t2a_ros.convert import msg_to_pose_sequence, pose_sequence_request, trajectory_to_msg
 from t2a_ros.interface import (BRIDGE_NODE, JOINT_STATES_LATEST_QOS, JOINT_STATES_TOPIC, POSE_TOPIC, RELIABLE_QOS,
                                REQUEST_READER_QOS, RETARGET_NODE, SENTENCE_WAIT_S, TRAJECTORY_TOPIC)
-from t2a_ros.run import LatestWork, spin_node
+from t2a_ros.run import LatestWork, spin_node, subscribes
 from t2a_ros.status import SentenceBook, StatusReporter
 
 _DETOUR = ": the straight path from the start collides)"
@@ -129,7 +129,7 @@ class RetargetNode(Node):
 
     def bridge_running(self) -> bool:
         """A baxter_bridge subscribes to the trajectory topic (by name, in the ROS graph)."""
-        return any(i.node_name == BRIDGE_NODE for i in self.get_subscriptions_info_by_topic(TRAJECTORY_TOPIC))
+        return subscribes(self, BRIDGE_NODE, TRAJECTORY_TOPIC)
 
     def on_pose_sequence(self, msg: Float32MultiArray) -> None:
         request = pose_sequence_request(msg)

@@ -1,4 +1,6 @@
-"""The shared ``main()`` for the suite's nodes: init, spin, clean exit on SIGINT/SIGTERM."""
+"""What the suite's nodes share: their ``main()`` (init, spin, clean exit on SIGINT/SIGTERM), the
+thread that does a node's work on the newest message (:class:`LatestWork`) and a look-up in the
+ROS graph (:func:`subscribes`)."""
 
 from __future__ import annotations
 
@@ -7,15 +9,19 @@ import threading
 from typing import Callable
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 
 
-def spin_node(factory: Callable[[], "rclpy.node.Node"], args=None, threads: int = 1) -> int:
-    """Create the node with ``factory`` after ``rclpy.init`` and spin it until shut down.
+def subscribes(node, name: str, topic: str) -> bool:
+    """Whether a node named ``name`` subscribes to ``topic``, in the ROS graph ``node`` sees."""
+    return any(i.node_name == name for i in node.get_subscriptions_info_by_topic(topic))
 
-    ``threads`` > 1 spins a ``MultiThreadedExecutor`` with that many threads, for a node whose
-    readers sit in their own callback group so that a long callback (a generation, a
-    retargeting) never leaves messages to pile up, and be dropped, in a depth-10 queue.
+
+def spin_node(factory: Callable[[], "rclpy.node.Node"], args=None) -> int:
+    """Create the node with ``factory`` after ``rclpy.init`` and spin it (one thread) until shut down.
+
+    A node's long work (a generation, a retargeting, a trajectory check) runs on a
+    :class:`LatestWork` thread of its own, so the executor only reads messages.
 
     SIGTERM is treated like Ctrl-C, so a parent (the bring-up, a test) can stop a node
     and it exits with code 0, destroying its node and leaving nothing behind -- also
@@ -43,16 +49,13 @@ def spin_node(factory: Callable[[], "rclpy.node.Node"], args=None, threads: int 
     signal.signal(signal.SIGINT, _term)
     rclpy.init(args=args)
     node = None
-    executor = None
     code = 0
     try:
         node = factory()
         building[0] = False
         if stop[0]:
             raise KeyboardInterrupt
-        if threads > 1:
-            executor = MultiThreadedExecutor(num_threads=threads)
-        rclpy.spin(node, executor=executor)
+        rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except SystemExit as exc:
@@ -64,8 +67,6 @@ def spin_node(factory: Callable[[], "rclpy.node.Node"], args=None, threads: int 
         # create_publisher raised RCLError "context is invalid"): a clean stop, not a crash
     finally:
         building[0] = False
-        if executor is not None:
-            executor.shutdown(timeout_sec=5.0)
         if node is not None:
             close = getattr(node, "close", None)
             if callable(close):

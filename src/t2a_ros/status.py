@@ -77,20 +77,20 @@ def status_values(msg: DiagnosticStatus) -> dict[str, str]:
 class SentenceBook:
     """request id -> sentence, learnt from the ``/t2a/status`` messages that carry both.
 
-    Subscribes the status topic on ``node`` (in ``callback_group``, if given); keeps the last
+    Subscribes the status topic on ``node``; keeps the last
     :attr:`SIZE` requests. The language node reports ``accepted`` with the sentence before it
     publishes the request's pose sequence, so a downstream node normally knows the sentence
     by the time its message arrives; statuses of different writers may arrive in any order,
-    so :meth:`sentence` can wait a moment for it (when the reader runs in another callback
-    group than the caller). Thread-safe.
+    so :meth:`sentence` can wait a moment for it (from a thread other than the executor's, which
+    fills the book: a node's work thread). Thread-safe.
     """
 
     SIZE = 1000
 
-    def __init__(self, node: Node, callback_group=None, topic: str = STATUS_TOPIC):
+    def __init__(self, node: Node, topic: str = STATUS_TOPIC):
         self._cond = threading.Condition()
         self._book: OrderedDict[str, str] = OrderedDict()
-        node.create_subscription(DiagnosticStatus, topic, self._on_status, STATUS_QOS, callback_group=callback_group)
+        node.create_subscription(DiagnosticStatus, topic, self._on_status, STATUS_QOS)
 
     def _on_status(self, msg: DiagnosticStatus) -> None:
         v = status_values(msg)
