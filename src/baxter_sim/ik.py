@@ -221,6 +221,8 @@ class BoneIK:
             self._v_slices.append((v[0], v[0] + 7))
         self._q_right = slice(robot.q_index("right_s0"), robot.q_index("right_s0") + 7)
         self._q_left = slice(robot.q_index("left_s0"), robot.q_index("left_s0") + 7)
+        if not np.array_equal(self.arm_q, np.r_[self._q_right, self._q_left]):
+            raise RuntimeError("arm joints are not contiguous in Pinocchio's configuration vector")
         self._point_ids = self.joint_ids["right"] + self.joint_ids["left"]
         #: v indices (2 arms, 7) and support masks (2 arms, 3 points, 7) for _dls_step
         self._cols = np.array([np.arange(lo, hi) for lo, hi in self._v_slices], dtype=np.int64)
@@ -238,7 +240,8 @@ class BoneIK:
     def full_q(self, arm_q: np.ndarray) -> np.ndarray:
         """Pinocchio's configuration vector with the 14 arm joints (rad) set, rest neutral."""
         q = self._q.copy()
-        q[self.arm_q] = arm_q
+        q[self._q_right] = arm_q[:7]  # the two contiguous ranges of arm_q (checked in __init__)
+        q[self._q_left] = arm_q[7:]
         return q
 
     def link_directions(self, arm_q: np.ndarray) -> np.ndarray:

@@ -463,7 +463,9 @@ class Retargeter:
                 self.points_checked += 1
             any_near |= near
             if near or prev_near:
-                for j in range(1, sub + 1):
+                # the interval's end point itself only where it is near: a point not within
+                # repair_margin is not within the smaller collision margin either
+                for j in range(1, sub + 1 if near else sub):
                     s = (i - 1 + j / sub) / n
                     self.points_checked += 1
                     if col.in_collision(full_q(a + s * (b - a))):
