@@ -654,3 +654,35 @@ def test_repaired_frames_follow_the_bones(rt, real_data):
         assert not any(rt.collision.in_collision(rt.ik.full_q(q[k])) for k in res.repaired_frames)
     assert n >= 20, n
     assert np.mean(cos) >= 0.94, np.mean(cos)
+
+
+def test_a_run_of_bent_frames_keeps_the_persons_swing(rt, real_data):
+    """data_2167: the right forearm lies across the belly while the upper arm swings 31 deg back
+    and forth. Each frame bent by its own smallest bend that keeps clear holds the elbow where
+    the forearm just clears the torso, in every frame: the robot's upper arm swung 6 deg. With
+    every frame of the run given three quarters of the run's largest bend (``clear_hold``) the
+    swing is shifted forward instead of flattened, collision-free and within the limits, for
+    little of the bone agreement."""
+    from t2a_model.data import load_dataset
+
+    clip = next(c for c in load_dataset(real_data).clips if c.clip_id == "2167")
+    flat = Retargeter(rt.robot, RetargetConfig(clear_hold=0.0)).retarget_with_info(clip.action)
+    res = rt.retarget_with_info(clip.action)
+
+    def swing(d):  # deg, (arm, bone): how far unit directions (T, 2, 2, 3) turn over the clip
+        m = d.mean(0) / np.linalg.norm(d.mean(0), axis=-1, keepdims=True)
+        return 2 * np.degrees(np.arccos(np.clip((d * m).sum(-1), -1, 1))).max(0)
+
+    def links(res):
+        return np.stack([rt.ik.link_directions(x) for x in res.trajectory.positions])
+
+    assert swing(human_bones(clip.action))[0, 0] > 30  # the person's right upper arm
+    assert swing(links(flat))[0, 0] < 10  # flattened against the boundary
+    assert swing(links(res))[0, 0] > 20
+    assert len(res.repaired_frames) == len(clip.action)
+    assert _cosines(rt, clip.action, res.trajectory.positions).mean() > \
+        _cosines(rt, clip.action, flat.trajectory.positions).mean() - 0.02
+    assert not any(rt.collision.in_collision(rt.ik.full_q(q)) for q in res.trajectory.positions)
+    assert_within_limits(rt, res.trajectory)
+    with pytest.raises(ValueError, match="clear_hold"):
+        Retargeter(rt.robot, RetargetConfig(clear_hold=1.5))

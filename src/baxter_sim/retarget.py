@@ -29,8 +29,11 @@ what was done, a :class:`RetargetResult`) turns (T, 24) Text2Action pose vectors
    body is first re-solved with the bones of the arms in contact bent away from the body
    (outward, forward, or both, by ``clear_bends`` fractions: elbow out, hand in front),
    taking the collision-free candidate that follows the person's bones best
-   (``Retargeter._keep_clear``; the repaired path is then smoothed once more and checked
-   again); only when none keeps clear is it moved back along that path toward the previous
+   (``Retargeter._keep_clear``). In a run of frames kept clear by the same bend, every frame
+   gets at least ``clear_hold`` of the run's largest bend, so that the arm's motion within
+   the run is shifted clear of the body instead of flattened against it
+   (``Retargeter._held_bends``); the repaired path is then smoothed once more and checked
+   again. Only when none keeps clear is it moved back along that path toward the previous
    frame, as little as needed (bisection, before the path's first colliding point). A start blend
    whose straight path collides goes through the rest posture instead (bending the
    elbows first if that path collides too), else arm by arm through a few postures of each
@@ -137,6 +140,9 @@ class RetargetConfig:
     resmooth: bool = True  #: smooth a repaired path once more and repair what that brought into contact
     clear_shrink: float = 0.5  #: the previous frame's bend times this is tried first, then that bend
     clear_refine: int = 2  #: bisection steps toward a smaller bend, below the coarse bend that keeps clear
+    #: every frame of a run kept clear by the same bend gets at least this fraction of the run's largest
+    #: bend (``Retargeter._held_bends``; 0: each frame its own smallest bend, as before this release)
+    clear_hold: float = 0.75
     #: m^2: the tempo terms of the whole-clip smoothing of the IK solutions
     #: (:meth:`~baxter_sim.ik.BoneIK.smooth_path`): a joint changing by its acceleration limit
     #: x frame_dt^2 between frames (second difference), or by its velocity limit x frame_dt
@@ -241,6 +247,8 @@ class Retargeter:
             raise ValueError(f"time_scaling must be one of {TIME_SCALINGS}, got {self.config.time_scaling!r}")
         if not (self.config.acceleration_cost >= 0 and self.config.velocity_cost >= 0):
             raise ValueError("acceleration_cost and velocity_cost must be >= 0 (m^2)")
+        if not 0.0 <= self.config.clear_hold <= 1.0:
+            raise ValueError(f"clear_hold must be from 0 to 1, got {self.config.clear_hold}")
         if self.config.repair_margin < self.config.collision_margin:
             raise ValueError(f"repair_margin ({self.config.repair_margin} m) must not be below "
                              f"collision_margin ({self.config.collision_margin} m)")
@@ -282,11 +290,14 @@ class Retargeter:
             wa = cfg.acceleration_cost / (self.max_acceleration * cfg.frame_dt**2) ** 2
             wv = cfg.velocity_cost / (self.max_velocity * cfg.frame_dt) ** 2
             raw, q = q, self.ik.smooth_path(q, wa, wv)
-        q, repaired, pairs, near = self._repair_frames(q, bones)
+        bends = {}
+        q, repaired, pairs, near = self._repair_frames(q, bones, bends=bends)
         if smooth and repaired and cfg.clear_bends and cfg.resmooth:
             # frames re-solved to keep clear can sit apart from their neighbours: smooth again, the
             # per-frame solutions with the repaired frames in place of theirs (the other frames are
             # smoothed once, not twice), and repair what that brought into contact
+            if cfg.clear_hold > 0:
+                q = self._held_bends(q, bones, bends)
             target = raw.copy()
             target[repaired] = q[repaired]
             q, again, more, near = self._repair_frames(self.ik.smooth_path(target, wa, wv), bones, hints=q,
@@ -299,6 +310,40 @@ class Retargeter:
     _BEND_DIRECTIONS = np.array([[[0.0, -1.0, 0.0], [0.0, 1.0, 0.0]],
                                  [[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]],
                                  [[1.0, -1.0, 0.0], [1.0, 1.0, 0.0]]]) / np.array([1.0, 1.0, np.sqrt(2)])[:, None, None]
+
+    def _bent(self, bones: np.ndarray, mask, w: int, f) -> np.ndarray:
+        """(n, 2, 2, 3): ``bones`` (2, 2, 3) with the arms of ``mask`` bent toward way ``w`` by each of the fractions ``f`` (n,)."""
+        b = bones + (np.asarray(f, float)[:, None, None, None] * np.asarray(mask, float)[None, :, None, None]
+                     * self._BEND_DIRECTIONS[w][None, :, None, :])
+        return b / np.linalg.norm(b, axis=-1, keepdims=True)
+
+    def _held_bends(self, q: np.ndarray, bones: np.ndarray, bends: dict) -> np.ndarray:
+        """``q`` with each frame of a run kept clear by the same bend (consecutive frames, same arms
+        and way) whose bend is below ``clear_hold`` x the run's largest re-solved with that bend,
+        where that keeps ``repair_margin``. The smallest bend of each frame alone puts the arm on the
+        same boundary in every frame of the run (data_2167, a forearm across the belly: the elbow
+        held where the forearm just clears the torso however the person's elbow swings, 6 deg of the
+        person's 31); one bend for the run shifts the motion instead of flattening it (33 deg), and
+        three quarters of it keeps most of the motion (23 deg) for less of the cosine (generated
+        actions 0.982 -> 0.979, against 0.977 with the whole bend). ``bends``: {frame: (arm mask,
+        way, bend)} of :meth:`_keep_clear`."""
+        out, cfg = q.copy(), self.config
+        runs, run = [], []
+        for k in sorted(bends):
+            if run and (k != run[-1] + 1 or bends[k][:2] != bends[run[-1]][:2]):
+                runs.append(run)
+                run = []
+            run.append(k)
+        runs += [run] if run else []
+        for run in runs:
+            top = cfg.clear_hold * max(bends[k][2] for k in run)
+            mask, w = bends[run[0]][:2]
+            for k in run:
+                if bends[k][2] < top:
+                    qc = self.ik.solve(self._bent(bones[k], mask, w, [top])[0], q[k], max_iters=cfg.clear_iters)
+                    if not self.collision.in_collision(self.ik.full_q(qc), margin=cfg.repair_margin):
+                        out[k] = qc
+        return out
 
     def _keep_clear(self, safe: np.ndarray | None, bad: np.ndarray, bones: np.ndarray,
                     safe_near: bool | None = None, last: list | None = None) -> np.ndarray | None:
@@ -317,10 +362,8 @@ class Retargeter:
         if safe is not None and safe_near is None:  # once for every candidate's path
             safe_near = col.in_collision(full_q(safe), margin=cfg.repair_margin)
 
-        def bent(mask, w: int, f) -> np.ndarray:  # (n, 2, 2, 3) for bends f (n,): the arms of mask bent toward way w
-            b = bones + (np.asarray(f, float)[:, None, None, None] * np.asarray(mask, float)[None, :, None, None]
-                         * self._BEND_DIRECTIONS[w][None, :, None, :])
-            return b / np.linalg.norm(b, axis=-1, keepdims=True)
+        def bent(mask, w: int, f) -> np.ndarray:
+            return self._bent(bones, mask, w, f)
 
         def pose(b: np.ndarray) -> np.ndarray | None:  # the IK solution, if it keeps clear by the repair margin
             qc = self.ik.solve(b, bad, max_iters=cfg.clear_iters)
@@ -376,7 +419,7 @@ class Retargeter:
         return None
 
     def _repair_frames(self, frames: np.ndarray, bones: np.ndarray | None = None, hints: np.ndarray | None = None,
-                       hinted: Sequence[int] = ()):
+                       hinted: Sequence[int] = (), bends: dict | None = None):
         """``frames`` (T, 14) rad with the self-collisions repaired (step 3 of the module
         docstring): (frames, repaired frame indices, one colliding pair per run of them,
         (T - 1,) bool: segments whose path came within ``repair_margin`` of a contact).
@@ -415,6 +458,8 @@ class Retargeter:
                     clear = hints[k]
                 elif bones is not None:
                     clear = self._keep_clear(safe if k else None, q, bones[k], safe_near, last_bend)
+                    if clear is not None and bends is not None:
+                        bends[k] = (tuple(last_bend[0]), last_bend[1], last_bend[2])
                 if clear is None and k:
                     hit = self._scan(safe, q, safe_near, True)[0] or 1.0  # where its path first collides
                 q = clear if clear is not None else self._repair(safe, q, hit, bones[k] if bones is not None else None)
