@@ -162,6 +162,22 @@ def _near_contact_configurations(rt, n: int, seed: int, margin=None) -> list[np.
     return out
 
 
+@pytest.mark.parametrize("margin", [None, 0.02], ids=["checker margin", "repair margin"])
+def test_arms_in_collision_names_the_arms_of_the_colliding_pairs(rt, margin):
+    """``SelfCollision.arms_in_collision`` (one broad-phase test per arm, which keeping clear uses
+    to choose the arms to bend) against the arms of the pairs coal names, near contact. The arm of
+    an object is its parent joint's: the gripper objects (r_gripper_*, l_gripper_*) belong to
+    their arm, which the names alone did not say (a hand touching the other hand or the head had
+    bent only the other arm, or none)."""
+    col = rt.collision
+    arms_of = dict(zip(col.pair_names, col.pair_arms))
+    assert arms_of[next(p for p in col.pair_names if p[1].startswith("r_gripper") and p[0] == "torso_0")] == (0,)
+    qs = _near_contact_configurations(rt, 40, seed=6, margin=margin)
+    named = [sorted({a for pair in col.colliding_pairs(q, margin=margin) for a in arms_of[pair]}) for q in qs]
+    assert [col.arms_in_collision(q, margin=margin) for q in qs] == named
+    assert any(len(n) == 2 for n in named) and any(len(n) == 1 for n in named) and any(not n for n in named)
+
+
 def _path_points(rt, a, b, resolution):
     n = max(1, int(np.ceil(np.abs(b - a).max() / resolution)))
     return [a + (i / n) * (b - a) for i in range(1, n + 1)]
@@ -304,19 +320,18 @@ def test_obb_meshes_give_the_loaded_meshes_answers(rt):
 
 
 def test_bone_jacobians_equal_pinocchios_joint_jacobians(rt):
+    """The IK's compiled kinematics (``baxter_sim.ik._arm_kinematics``, what every IK iteration
+    and the whole-clip smoothing use) against Pinocchio's: joint placements and
+    ``getJointJacobian(..., LOCAL_WORLD_ALIGNED)`` at random configurations within the limits."""
     import pinocchio as pin
-
-    from baxter_sim.ik import _bone_jacobians
 
     ik, m = rt.ik, rt.robot.model
     rng = np.random.default_rng(5)
-    for _ in range(5):
-        q = ik.full_q(rng.uniform(rt.lower, rt.upper))
+    for _ in range(20):
+        qa = rng.uniform(rt.lower, rt.upper)
         d = m.createData()
-        pin.computeJointJacobians(m, d, q)
-        P = np.array([d.oMi[j].translation for j in ik._point_ids])
-        cur, J = np.empty((2, 6)), np.empty((2, 6, 7))
-        _bone_jacobians(P, d.J, ik._cols, ik._support, cur, J)
+        pin.computeJointJacobians(m, d, ik.full_q(qa))
+        cur, J = ik.bone_jacobians(qa)
         for a, side in enumerate(("right", "left")):
             s, e, w = ik.joint_ids[side]
             lo, hi = ik._v_slices[a]
@@ -612,14 +627,16 @@ def test_a_clip_that_froze_now_moves(rt, real_data):
 
 
 def test_a_wedged_arm_steps_out_and_acts_the_clip_out(rt, real_data):
-    """data_1830: both forearms swing across the body from the first frame. Moving frames back
-    only, the left arm wedged against the torso after a few frames and every later straight
-    path was blocked: it swung 9 deg (upper arm) and 16 deg (forearm) while the person's swing
-    250 and 280, bone cosine 0.13. A repair that cannot move steps toward the rest posture,
-    after which the later frames are reachable again."""
+    """data_1822: both arms reach across the body from the first frame. Moving frames back
+    only, the right arm wedged against the body and every later straight path was blocked: it
+    swung 5 deg (upper arm and forearm) while the person's swing 78 and 113, and the clip's
+    bone cosine was 0.37. A repair that cannot move steps toward the rest posture, after which
+    the later frames are reachable again: 63 and 53 deg, cosine 0.59. (data_1830, the clip
+    this test used before, no longer wedges at all since keeping clear counts an arm whose
+    gripper is in contact as in contact.)"""
     from t2a_model.data import load_dataset
 
-    clip = next(c for c in load_dataset(real_data).clips if c.clip_id == "1830")
+    clip = next(c for c in load_dataset(real_data).clips if c.clip_id == "1822")
     stuck = Retargeter(rt.robot, RetargetConfig(stuck_step=0.0)).retarget_with_info(clip.action)
     res = rt.retarget_with_info(clip.action)
 
@@ -628,10 +645,10 @@ def test_a_wedged_arm_steps_out_and_acts_the_clip_out(rt, real_data):
         m = d.mean(0) / np.linalg.norm(d.mean(0), axis=-1, keepdims=True)
         return 2 * np.degrees(np.arccos(np.clip((d * m).sum(-1), -1, 1))).max(0)
 
-    assert swing(stuck.trajectory.positions)[1].max() < 20  # the left arm wedged
-    assert swing(res.trajectory.positions)[1].min() > 90
+    assert swing(stuck.trajectory.positions)[0].max() < 20  # the right arm wedged
+    assert swing(res.trajectory.positions)[0].min() > 40
     assert _cosines(rt, clip.action, res.trajectory.positions).mean() > \
-        _cosines(rt, clip.action, stuck.trajectory.positions).mean() + 0.4
+        _cosines(rt, clip.action, stuck.trajectory.positions).mean() + 0.15
     assert not any(rt.collision.in_collision(rt.ik.full_q(q)) for q in res.trajectory.positions)
     assert_within_limits(rt, res.trajectory)
 

@@ -18,6 +18,9 @@ the narrow phase of the surviving pairs, all in C++; ~18 us for a collision-free
 configuration, measured). :meth:`SelfCollision.colliding_pairs`, which names the pairs,
 runs a broad phase on bounding spheres (numpy) and coal on the pairs whose spheres come
 within the margin; both agree with the exhaustive test (``test_retarget.py``).
+:meth:`SelfCollision.arms_in_collision` says which arms are within the margin (an object's arm
+is its parent joint's) with one broad-phase test per arm, ~20 us each, where naming the pairs
+took 60-130 us near the body.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from .robot import Baxter, arm_joint_names
+from .robot import ARMS, Baxter, arm_joint_names
 
 DEFAULT_MARGIN = 0.01  #: m; objects closer than this count as colliding
 #: coal's broad phase used by :meth:`SelfCollision.in_collision`: for Baxter's 41 objects the
@@ -123,6 +126,9 @@ class SelfCollision:
         self._set_margin()
         self.pairs = [(p.first, p.second) for p in gm.collisionPairs]
         self.pair_names = [(objs[a].name, objs[b].name) for a, b in self.pairs]
+        #: per pair, the arms (ARMS indices) it involves: by the object's parent joint, not its name (the
+        #: gripper objects are named r_gripper_* and l_gripper_*)
+        self.pair_arms = [tuple(i for i, side in enumerate(ARMS) if side in (group[a], group[b])) for a, b in self.pairs]
         # broad phase: bounding spheres in each object's parent-joint frame
         self._centres_local = np.empty((len(objs), 3))
         self._radii = np.empty(len(objs))
@@ -136,6 +142,7 @@ class SelfCollision:
         self._pa, self._pb = pa, pb
         self._reach = self._radii[pa] + self._radii[pb] + self.margin
         self._by_margin: dict = {}
+        self._arm_managers: dict = {}
         self._manager = BROAD_PHASE(m, gm, self.geom_data)
 
     def _set_margin(self) -> None:
@@ -189,6 +196,24 @@ class SelfCollision:
         """True when any checked pair is closer than the margin (m) at ``q`` (Pinocchio's q)."""
         _, _, manager = self._data_for(margin)
         return bool(pin.computeCollisions(self.model, self.data, manager, q, True))
+
+    def arms_in_collision(self, q: np.ndarray, margin: float | None = None) -> list[int]:
+        """The arms (indices into :data:`~baxter_sim.robot.ARMS`) with an object closer than the margin
+        (m) to the other arm or the body at ``q``: one broad-phase test per arm, over only the pairs
+        that involve it (the rest deactivated in its own geometry data)."""
+        key = self.margin if margin is None else float(margin)
+        if key not in self._arm_managers:
+            managers = []
+            for arm in range(len(ARMS)):
+                gd = self.geom_model.createData()
+                for k, req in enumerate(gd.collisionRequests):
+                    req.security_margin = key
+                    if arm not in self.pair_arms[k]:
+                        gd.deactivateCollisionPair(k)
+                managers.append(BROAD_PHASE(self.model, self.geom_model, gd))
+            self._arm_managers[key] = managers
+        return [arm for arm, manager in enumerate(self._arm_managers[key])
+                if pin.computeCollisions(self.model, self.data, manager, q, True)]
 
     def first_collision(self, q: np.ndarray, margin: float | None = None) -> list[tuple[str, str]]:
         """[] when ``q`` is collision-free, else the names of one colliding pair (the fast

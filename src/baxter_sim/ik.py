@@ -13,11 +13,11 @@ The task for one arm is a 6-vector residual (metres)::
 
 i.e. elbow and wrist position targets *relative to the robot's own shoulder*, with the
 human directions scaled to Baxter's upper-arm (0.371 m) and forearm (0.374 m) lengths.
-Each iteration runs Pinocchio's ``computeJointJacobians`` (forward kinematics and all
-joint Jacobians at once); the point Jacobians are formed from its world-frame joint
-Jacobians ``data.J`` (columns (v, w) at the world origin: a point p moves with
-``v + w x p`` on the joints that support it, which is ``getJointJacobian(...,
-LOCAL_WORLD_ALIGNED)``, checked in ``test_retarget.py``). The step is damped least
+Each iteration computes the three points and their Jacobians (a point p moves with
+z_k x (p - o_k) on each joint k before it in the chain) from the joint placements of
+Pinocchio's model (:func:`_arm_kinematics`, compiled; equal to Pinocchio's
+``computeJointJacobians`` / ``getJointJacobian(..., LOCAL_WORLD_ALIGNED)`` to 1e-12, tested in
+``test_retarget.py``). The step is damped least
 squares with a posture term and a smoothness term toward the warm start q_prev (the
 previous frame)::
 
@@ -39,12 +39,14 @@ hanging-arm singularity s0 and e0 turn against each other; per-frame jitter) is 
 while the bones are still followed; it is zero-phase (the clip is known as a whole), so
 it does not lag as the warm-start term does. One banded linear solve per arm.
 
-Speed: everything of an iteration but Pinocchio's kinematics runs in one function
-compiled with numba (:func:`_dls_step`; its machine code is cached on disk after the
-first compile, ~3 s). Written with NumPy, the ~100 small array operations of an
-iteration took ~60 us, mostly interpreter overhead; with the compiled step an iteration
-takes ~17 us, most of it the Pinocchio calls (same results to 1e-11 rad, measured on
-dataset clips, 2-core CPU).
+Speed: the whole iteration loop runs in one function compiled with numba (:func:`_solve`;
+its machine code is cached on disk after the first compile, ~3 s). Why not Pinocchio's
+kinematics inside it: Pinocchio's ``computeJointJacobians`` takes 0.8 us, but reading the
+six joint origins back into NumPy through its Python binding took 4.6 us an iteration;
+with the kinematics compiled too an iteration takes 1.1 us instead of 7.7 us (same solutions
+to 1e-12 rad on 100 generated actions and every 20th dataset clip, 2-core CPU). Written in
+NumPy alone, an iteration took ~60 us. :meth:`BoneIK.link_directions`, which tests and benches
+use to measure what the robot does, stays on Pinocchio.
 """
 
 from __future__ import annotations
@@ -66,28 +68,58 @@ POSTURE_LEFT = POSTURE_RIGHT * np.array([-1, 1, -1, 1, -1, 1, -1])
 
 
 @numba.njit(cache=True)
-def _bone_jacobians(P, Jw, cols, support, cur, J):
-    """Bone vectors and their Jacobians from point positions and world joint Jacobians.
+def _arm_kinematics(qa, MR, Mp, cur, J):
+    """Bone vectors and their Jacobians of both arms at arm joint angles ``qa`` (2, 7) rad.
 
-    ``P`` (6, 3): origins of s1, e1, w1 of the right then the left arm (m); ``Jw`` (6, nv):
-    Pinocchio's ``data.J`` after ``computeJointJacobians`` (rows v then w, at the world
-    origin); ``cols`` (2, 7) each arm's v indices; ``support`` (2, 3, 7) 1 where the joint
-    moves the point. Writes ``cur`` (2, 6) = [e1 - s1, w1 - e1] and ``J`` (2, 6, 7).
+    ``MR`` (2, 6, 3, 3), ``Mp`` (2, 6, 3): Pinocchio's ``jointPlacements`` of s0, s1, e0, e1,
+    w0, w1 (each in its parent joint's frame; s0's parent is the world), every joint a
+    revolute about its own z axis (checked in :class:`BoneIK`), so that joint k's world
+    placement is its parent's times ``M_k`` times Rz(q_k), as Pinocchio computes it. Writes
+    ``cur`` (2, 6) = [e1 - s1, w1 - e1] (origins, m) and ``J`` (2, 6, 7): a point p moves
+    with z_k x (p - o_k) on each joint k before it in the chain (origin o_k, world axis z_k);
+    w2 (column 6) moves none of the three points.
     """
+    R = np.empty((3, 3))
+    Rm = np.empty((3, 3))
+    o = np.empty((6, 3))
+    z = np.empty((6, 3))
     Jp = np.empty((3, 3, 7))
     for a in range(2):
         for i in range(3):
-            px, py, pz = P[3 * a + i, 0], P[3 * a + i, 1], P[3 * a + i, 2]
+            for j in range(3):
+                R[i, j] = 1.0 if i == j else 0.0
+        px, py, pz = 0.0, 0.0, 0.0
+        for k in range(6):
+            M, t = MR[a, k], Mp[a, k]
+            npx = px + R[0, 0] * t[0] + R[0, 1] * t[1] + R[0, 2] * t[2]
+            npy = py + R[1, 0] * t[0] + R[1, 1] * t[1] + R[1, 2] * t[2]
+            npz = pz + R[2, 0] * t[0] + R[2, 1] * t[1] + R[2, 2] * t[2]
+            px, py, pz = npx, npy, npz
+            for i in range(3):
+                for j in range(3):
+                    Rm[i, j] = R[i, 0] * M[0, j] + R[i, 1] * M[1, j] + R[i, 2] * M[2, j]
+            c, s = np.cos(qa[a, k]), np.sin(qa[a, k])
+            for i in range(3):  # R = Rm Rz(q): columns x, y turn about z, which stays
+                R[i, 0] = c * Rm[i, 0] + s * Rm[i, 1]
+                R[i, 1] = -s * Rm[i, 0] + c * Rm[i, 1]
+                R[i, 2] = Rm[i, 2]
+                z[k, i] = Rm[i, 2]
+            o[k, 0], o[k, 1], o[k, 2] = px, py, pz
+        for i in range(3):  # the points s1, e1, w1: origins of chain joints 1, 3, 5
+            c = 2 * i + 1
             for k in range(7):
-                c = cols[a, k]
-                s = support[a, i, k]
-                wx, wy, wz = Jw[3, c], Jw[4, c], Jw[5, c]
-                Jp[i, 0, k] = s * (Jw[0, c] + wy * pz - wz * py)
-                Jp[i, 1, k] = s * (Jw[1, c] + wz * px - wx * pz)
-                Jp[i, 2, k] = s * (Jw[2, c] + wx * py - wy * px)
+                if k <= c:
+                    dx, dy, dz = o[c, 0] - o[k, 0], o[c, 1] - o[k, 1], o[c, 2] - o[k, 2]
+                    Jp[i, 0, k] = z[k, 1] * dz - z[k, 2] * dy
+                    Jp[i, 1, k] = z[k, 2] * dx - z[k, 0] * dz
+                    Jp[i, 2, k] = z[k, 0] * dy - z[k, 1] * dx
+                else:
+                    Jp[i, 0, k] = 0.0
+                    Jp[i, 1, k] = 0.0
+                    Jp[i, 2, k] = 0.0
         for x in range(3):
-            cur[a, x] = P[3 * a + 1, x] - P[3 * a, x]
-            cur[a, 3 + x] = P[3 * a + 2, x] - P[3 * a + 1, x]
+            cur[a, x] = o[3, x] - o[1, x]
+            cur[a, 3 + x] = o[5, x] - o[3, x]
             for k in range(7):
                 J[a, x, k] = Jp[1, x, k] - Jp[0, x, k]
                 J[a, 3 + x, k] = Jp[2, x, k] - Jp[1, x, k]
@@ -115,10 +147,10 @@ def _solve_spd7(A, b, x):
 
 
 @numba.njit(cache=True)
-def _dls_step(P, Jw, cols, support, targets, qa, pull, w, lam, lower, upper, max_step, freeze, cur, J):
-    """One damped least-squares step of both arms (see the module docstring), in place on
-    ``qa`` (2, 7); returns the largest joint change (rad)."""
-    _bone_jacobians(P, Jw, cols, support, cur, J)
+def _dls_step(cur, J, targets, qa, pull, w, lam, lower, upper, max_step, freeze):
+    """One damped least-squares step of both arms (see the module docstring) from the bones
+    ``cur`` and Jacobians ``J`` at ``qa`` (2, 7), in place on ``qa``; returns the largest joint
+    change (rad)."""
     dq = np.empty((2, 7))
     JtJ = np.empty((7, 7))
     A = np.empty((7, 7))
@@ -174,6 +206,20 @@ def _dls_step(P, Jw, cols, support, targets, qa, pull, w, lam, lower, upper, max
     return step
 
 
+@numba.njit(cache=True)
+def _solve(qa, MR, Mp, targets, pull, w, lam, lower, upper, max_step, freeze, step_tol, iters):
+    """Up to ``iters`` steps of :func:`_dls_step` on ``qa`` (2, 7), in place, until the largest
+    joint step is below ``step_tol``; returns the number of iterations."""
+    cur = np.empty((2, 6))
+    J = np.empty((2, 6, 7))
+    n = 0
+    for n in range(1, iters + 1):
+        _arm_kinematics(qa, MR, Mp, cur, J)
+        if _dls_step(cur, J, targets, qa, pull, w, lam, lower, upper, max_step, freeze) < step_tol:
+            break
+    return n
+
+
 @dataclass
 class IKConfig:
     damping: float = 0.02  #: lambda of the damped least squares (m)
@@ -223,14 +269,20 @@ class BoneIK:
         self._q_left = slice(robot.q_index("left_s0"), robot.q_index("left_s0") + 7)
         if not np.array_equal(self.arm_q, np.r_[self._q_right, self._q_left]):
             raise RuntimeError("arm joints are not contiguous in Pinocchio's configuration vector")
-        self._point_ids = self.joint_ids["right"] + self.joint_ids["left"]
-        #: v indices (2 arms, 7) and support masks (2 arms, 3 points, 7) for _dls_step
-        self._cols = np.array([np.arange(lo, hi) for lo, hi in self._v_slices], dtype=np.int64)
-        self._support = np.zeros((2, 3, 7))
+        # the compiled kinematics (:func:`_arm_kinematics`): each arm a serial chain s0 .. w1 of
+        # revolute-z joints from the world, whose placements it takes from Pinocchio's model
+        self._MR, self._Mp = np.empty((2, 6, 3, 3)), np.empty((2, 6, 3))
         for a, side in enumerate(ARMS):
-            for i, jid in enumerate(self.joint_ids[side]):
-                for k, name in enumerate(arm_joint_names(side)):
-                    self._support[a, i, k] = float(m.getJointId(name) in m.supports[jid])
+            parent = 0
+            for k, name in enumerate(arm_joint_names(side)[:6]):
+                jid = m.getJointId(name)
+                if m.parents[jid] != parent or m.joints[jid].shortname() != "JointModelRZ":
+                    raise RuntimeError(f"{name}: the compiled arm kinematics needs a serial chain of revolute-z "
+                                       f"joints from the world, got {m.joints[jid].shortname()} under "
+                                       f"{m.names[m.parents[jid]]}")
+                self._MR[a, k] = m.jointPlacements[jid].rotation
+                self._Mp[a, k] = m.jointPlacements[jid].translation
+                parent = jid
         self.iterations = 0  #: iterations used by the last :meth:`solve`
         # compile (first use on this machine, ~3 s) or load the cached machine code (~0.2 s) now,
         # not at the first request
@@ -263,7 +315,6 @@ class BoneIK:
         without one the solve starts from :data:`POSTURE_RIGHT`/``POSTURE_LEFT``.
         """
         cfg = self.config
-        m, d = self.model, self.data
         if seed is None:
             qa = self.posture.copy()
             iters = cfg.first_frame_iters if max_iters is None else max_iters
@@ -274,7 +325,6 @@ class BoneIK:
         targets[:, 0] = self.upper_arm_length * bones[:, 0]
         targets[:, 1] = self.forearm_length * bones[:, 1]
         targets = targets.reshape(2, 6)
-        q = self._q.copy()
         ws = cfg.smooth_weight if seed is not None else 0.0
         lam = cfg.damping**2 + cfg.posture_weight + ws
         lower, upper = self.lower.reshape(2, 7), self.upper.reshape(2, 7)
@@ -282,34 +332,15 @@ class BoneIK:
         # posture and smoothness gradient: wp (posture - q) + ws (prev - q) = pull - (wp + ws) q
         pull = cfg.posture_weight * self.posture.reshape(2, 7) + ws * qa
         w = cfg.posture_weight + ws
-        P = np.empty((6, 3))
-        cur = np.empty((2, 6))
-        J = np.empty((2, 6, 7))
-        jids, cols, support = self._point_ids, self._cols, self._support
-        qr, ql = self._q_right, self._q_left
-        n = 0
-        for n in range(1, iters + 1):
-            q[qr] = qa[0]
-            q[ql] = qa[1]
-            pin.computeJointJacobians(m, d, q)
-            oMi = d.oMi
-            for i, j in enumerate(jids):
-                P[i] = oMi[j].translation
-            step = _dls_step(P, d.J, cols, support, targets, qa, pull, w, lam, lower, upper,
-                             cfg.max_step, 1e6, cur, J)
-            if step < cfg.step_tol:
-                break
-        qa = qa.reshape(14)
-        self.iterations = n
-        return qa
+        self.iterations = _solve(qa, self._MR, self._Mp, targets, pull, w, lam, lower, upper, cfg.max_step, 1e6,
+                                 cfg.step_tol, iters)
+        return qa.reshape(14)
 
     # -- the whole clip -----------------------------------------------------------------
     def bone_jacobians(self, arm_q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bone vectors (2 arms, 6) [e1 - s1, w1 - e1] (m) and their Jacobians (2, 6, 7) (m/rad) at ``arm_q`` (14,) rad."""
-        pin.computeJointJacobians(self.model, self.data, self.full_q(arm_q))
-        P = np.array([self.data.oMi[j].translation for j in self._point_ids])
         cur, J = np.empty((2, 6)), np.empty((2, 6, 7))
-        _bone_jacobians(P, self.data.J, self._cols, self._support, cur, J)
+        _arm_kinematics(np.ascontiguousarray(arm_q, dtype=float).reshape(2, 7), self._MR, self._Mp, cur, J)
         return cur, J
 
     def smooth_path(self, q: np.ndarray, acceleration_weight: np.ndarray, velocity_weight: np.ndarray,

@@ -383,22 +383,21 @@ class Retargeter:
                     return qc
         # the arms within the margin the candidate must keep (an arm only near the body, not in
         # contact, would otherwise fail every candidate that bends the other one)
-        arms = sorted({0 if n.startswith("right") else 1
-                       for pair in col.colliding_pairs(full_q(bad), margin=cfg.repair_margin)
-                       for n in pair if n.startswith(("right", "left"))})
+        arms = col.arms_in_collision(full_q(bad), margin=cfg.repair_margin)
         if not arms:
             return None
         groups = [[a == 0, a == 1] for a in arms] + ([[True, True]] if len(arms) > 1 else [])
         coarse = np.asarray(cfg.clear_bends, float)
 
-        # every (group, way, coarse bend), best first by the mean cosine of the bent bones to ``bones``
-        cands = [(g, w, k) for g in range(len(groups)) for w in range(len(self._BEND_DIRECTIONS))
-                 for k in range(len(coarse))]
-        score = np.concatenate([(bent(groups[g], w, coarse) * bones).sum(-1).mean((1, 2))
-                                for g in range(len(groups)) for w in range(len(self._BEND_DIRECTIONS))])
+        # every (group, way, coarse bend), best first by the mean cosine of the bent bones to ``bones``:
+        # all of them at once, (groups, ways, bends, 2 arms, 2 bones, 3)
+        cand = (bones + coarse[None, None, :, None, None, None] * np.asarray(groups, float)[:, None, None, :, None, None]
+                * self._BEND_DIRECTIONS[None, :, None, :, None, :])
+        cand /= np.linalg.norm(cand, axis=-1, keepdims=True)
+        score = (cand * bones).sum(-1).mean((-2, -1)).ravel()
         for c in np.argsort(-score, kind="stable")[:cfg.clear_candidates]:
-            g, w, k = cands[c]
-            best = pose(bent(groups[g], w, coarse[k:k + 1])[0])
+            g, w, k = np.unravel_index(c, cand.shape[:3])
+            best = pose(cand[g, w, k])
             if not reachable(best):
                 continue
             # the smallest bend of this group and way that keeps clear: bisection below the coarse one
