@@ -139,7 +139,9 @@ class RetargetConfig:
     retreat_step: float = 0.2
     resmooth: bool = True  #: smooth a repaired path once more and repair what that brought into contact
     clear_shrink: float = 0.5  #: the previous frame's bend times this is tried first, then that bend
-    clear_refine: int = 2  #: bisection steps toward a smaller bend, below the coarse bend that keeps clear
+    #: bisection steps toward a smaller bend, below the coarse bend that keeps clear (3 against 2: cosine
+    #: p10 0.949 -> 0.951 on generated actions, 0.967 -> 0.969 on every 10th clip, +0.3 ms a generated action)
+    clear_refine: int = 3
     #: every frame of a run kept clear by the same bend gets at least this fraction of the run's largest
     #: bend (``Retargeter._held_bends``; 0: each frame its own smallest bend, as before this release)
     clear_hold: float = 0.75
