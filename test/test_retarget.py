@@ -703,3 +703,22 @@ def test_a_run_of_bent_frames_keeps_the_persons_swing(rt, real_data):
     assert_within_limits(rt, res.trajectory)
     with pytest.raises(ValueError, match="clear_hold"):
         Retargeter(rt.robot, RetargetConfig(clear_hold=1.5))
+
+
+def test_a_second_repair_leaves_no_one_frame_spike(rt, real_data):
+    """data_1830, repaired twice (before and after the second smoothing): the second smoothing moved
+    the left wrist roll (w0, which moves none of the IK's points) to 2.0-2.7 rad, and two frames that
+    needed repairing again took the first repair's frame, w0 0.15 and 0.96: a 1.9 rad spike for one
+    frame, which the time scaling then had to slow down. A first-repair frame more than
+    ``hint_distance`` from the frame it would replace is re-solved from that frame instead."""
+    from t2a_model.data import load_dataset
+
+    clip = next(c for c in load_dataset(real_data).clips if c.clip_id == "1830")
+    w0 = rt.joint_names.index("left_w0")
+    spiky = Retargeter(rt.robot, RetargetConfig(hint_distance=np.inf)).retarget_with_info(clip.action).trajectory
+    res = rt.retarget_with_info(clip.action).trajectory
+    assert np.abs(np.diff(spiky.positions[:, w0])).max() > 1.5
+    assert np.abs(np.diff(res.positions[:, w0])).max() < 0.5
+    assert res.times[-1] < 0.9 * spiky.times[-1]
+    assert not any(rt.collision.in_collision(rt.ik.full_q(q)) for q in res.positions)
+    assert_within_limits(rt, res)

@@ -138,6 +138,11 @@ class RetargetConfig:
     stuck_step: float = 0.02
     retreat_step: float = 0.2
     resmooth: bool = True  #: smooth a repaired path once more and repair what that brought into contact
+    #: rad: the second repair takes the first's frame as a hint only where it is this close (every joint) to
+    #: the frame it would replace: the second smoothing can move an arm far along motions that move no bone
+    #: (wrist roll w0, s0 against e0), and a hint from before it left a one-frame spike (data_1830: left w0
+    #: 2.0 -> 0.15 -> 2.3 rad, executed 16.2 s instead of 12.9 s)
+    hint_distance: float = 0.5
     clear_shrink: float = 0.5  #: the previous frame's bend times this is tried first, then that bend
     #: bisection steps toward a smaller bend, below the coarse bend that keeps clear (3 against 2: cosine
     #: p10 0.949 -> 0.951 on generated actions, 0.967 -> 0.969 on every 10th clip, +0.3 ms a generated action)
@@ -249,6 +254,8 @@ class Retargeter:
             raise ValueError(f"time_scaling must be one of {TIME_SCALINGS}, got {self.config.time_scaling!r}")
         if not (self.config.acceleration_cost >= 0 and self.config.velocity_cost >= 0):
             raise ValueError("acceleration_cost and velocity_cost must be >= 0 (m^2)")
+        if not self.config.hint_distance >= 0.0:
+            raise ValueError(f"hint_distance must be >= 0 rad, got {self.config.hint_distance}")
         if not 0.0 <= self.config.clear_hold <= 1.0:
             raise ValueError(f"clear_hold must be from 0 to 1, got {self.config.clear_hold}")
         if self.config.repair_margin < self.config.collision_margin:
@@ -454,7 +461,8 @@ class Retargeter:
                 if not repaired or repaired[-1] != k - 1:  # name the pair once per run of frames
                     pairs.update(col.colliding_pairs(full_q(safe + hit * (q - safe)), first_only=True))
                 clear = None
-                if hints is not None and (k in hinted or not col.in_collision(full_q(hints[k]), margin=margin)) \
+                if hints is not None and np.abs(hints[k] - q).max() <= self.config.hint_distance \
+                        and (k in hinted or not col.in_collision(full_q(hints[k]), margin=margin)) \
                         and (k == 0 or self._first_hit(safe, hints[k], safe_near, False) is None):
                     clear = hints[k]
                 elif bones is not None:
