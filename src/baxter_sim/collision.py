@@ -128,7 +128,8 @@ class SelfCollision:
         self.pair_names = [(objs[a].name, objs[b].name) for a, b in self.pairs]
         #: per pair, the arms (ARMS indices) it involves: by the object's parent joint, not its name (the
         #: gripper objects are named r_gripper_* and l_gripper_*)
-        self.pair_arms = [tuple(i for i, side in enumerate(ARMS) if side in (group[a], group[b])) for a, b in self.pairs]
+        self.pair_arms = [tuple(i for i, side in enumerate(ARMS) if side in (group[a], group[b]))
+                          for a, b in self.pairs]
         # broad phase: bounding spheres in each object's parent-joint frame
         self._centres_local = np.empty((len(objs), 3))
         self._radii = np.empty(len(objs))

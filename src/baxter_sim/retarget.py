@@ -321,7 +321,8 @@ class Retargeter:
                                  [[1.0, -1.0, 0.0], [1.0, 1.0, 0.0]]]) / np.array([1.0, 1.0, np.sqrt(2)])[:, None, None]
 
     def _bent(self, bones: np.ndarray, mask, w: int, f) -> np.ndarray:
-        """(n, 2, 2, 3): ``bones`` (2, 2, 3) with the arms of ``mask`` bent toward way ``w`` by each of the fractions ``f`` (n,)."""
+        """(n, 2, 2, 3): ``bones`` (2, 2, 3) with the arms of ``mask`` bent toward way ``w`` by each of
+        the fractions ``f`` (n,)."""
         b = bones + (np.asarray(f, float)[:, None, None, None] * np.asarray(mask, float)[None, :, None, None]
                      * self._BEND_DIRECTIONS[w][None, :, None, :])
         return b / np.linalg.norm(b, axis=-1, keepdims=True)
@@ -400,7 +401,8 @@ class Retargeter:
 
         # every (group, way, coarse bend), best first by the mean cosine of the bent bones to ``bones``:
         # all of them at once, (groups, ways, bends, 2 arms, 2 bones, 3)
-        cand = (bones + coarse[None, None, :, None, None, None] * np.asarray(groups, float)[:, None, None, :, None, None]
+        masks = np.asarray(groups, float)
+        cand = (bones + coarse[None, None, :, None, None, None] * masks[:, None, None, :, None, None]
                 * self._BEND_DIRECTIONS[None, :, None, :, None, :])
         cand /= np.linalg.norm(cand, axis=-1, keepdims=True)
         score = (cand * bones).sum(-1).mean((-2, -1)).ravel()
