@@ -372,9 +372,6 @@ class Retargeter:
         if safe is not None and safe_near is None:  # once for every candidate's path
             safe_near = col.in_collision(full_q(safe), margin=cfg.repair_margin)
 
-        def bent(mask, w: int, f) -> np.ndarray:
-            return self._bent(bones, mask, w, f)
-
         def pose(b: np.ndarray) -> np.ndarray | None:  # the IK solution, if it keeps clear by the repair margin
             qc = self.ik.solve(b, bad, max_iters=cfg.clear_iters)
             return None if col.in_collision(full_q(qc), margin=cfg.repair_margin) else qc
@@ -387,7 +384,7 @@ class Retargeter:
         if last:  # the previous frame's bend first: a run of frames in contact usually needs about the same
             mask, w, f_last = last
             for f in (cfg.clear_shrink * f_last, f_last):  # a little less first, so that the bend can shrink
-                qc = pose(bent(mask, w, [f])[0])
+                qc = pose(self._bent(bones, mask, w, [f])[0])
                 if reachable(qc):
                     last[2] = f
                     return qc
@@ -416,7 +413,7 @@ class Retargeter:
             lo, hi, smaller = (coarse[k - 1] if k else 0.0), coarse[k], []
             for _ in range(cfg.clear_refine):
                 mid = 0.5 * (lo + hi)
-                qc = pose(bent(groups[g], w, [mid])[0])
+                qc = pose(self._bent(bones, groups[g], w, [mid])[0])
                 if qc is None:
                     lo = mid
                 else:
