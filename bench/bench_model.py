@@ -4,8 +4,9 @@
 
 Training samples/s, stage 1 (autoencoder on L_a) and stage 2 (one D step + one G step),
 for the plain eager fp32 loop at the paper's batch 32 against the CPU schedule's loop
-(batch 64, bfloat16 autocast), side by side in one run: median over repeats, and the
-ratio. Then generation latency of the shipped GAN: one sample of one sentence, and 16
+(batch 64, in the precision ``--amp auto`` picks on this CPU: bfloat16 autocast where
+``t2a_model.precision`` finds that it works, else fp32), side by side in one run: median over
+repeats, and the ratio. Then generation latency of the shipped GAN: one sample of one sentence, and 16
 samples of one sentence (p50 and p95). Random weights and inputs of the real sizes are
 used for training (speed does not depend on the data); generation uses models/t2a_gan.
 """
@@ -19,6 +20,7 @@ import time
 import numpy as np
 import torch
 
+from t2a_model import precision
 from t2a_model.model import Autoencoder, Discriminator, T2AConfig, autoencoder_loss, discriminator_loss, generator_loss
 
 
@@ -26,7 +28,7 @@ def stage1_step(ae, opt, B, L, amp):
     e = torch.randn(B, L, ae.cfg.n_e)
     mask = torch.ones(B, L, dtype=torch.bool)
     x = torch.randn(B, ae.cfg.T_o, ae.cfg.n_x)
-    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp):
+    with amp.autocast("cpu"):
         xh, eh = ae(e, mask)
     loss, _, _ = autoencoder_loss(x, xh.float(), e, eh.float(), mask)
     opt.zero_grad()
@@ -40,7 +42,7 @@ def stage2_step(ae, D, opt_g, opt_d, B, L, amp):
     mask = torch.ones(B, L, dtype=torch.bool)
     x = torch.randn(B, cfg.T_o, cfg.n_x)
     z = torch.randn(B, cfg.T_o, cfg.n_z)
-    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp):
+    with amp.autocast("cpu"):
         with torch.no_grad():
             h = ae.E(e)
         fake = ae.G(h, mask, z)
@@ -49,7 +51,7 @@ def stage2_step(ae, D, opt_g, opt_d, B, L, amp):
     opt_d.zero_grad()
     ld.backward()
     opt_d.step()
-    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp):
+    with amp.autocast("cpu"):
         fg = D(fake, h, mask)
     lg = generator_loss(fg.float())
     opt_g.zero_grad()
@@ -89,14 +91,16 @@ def main():
 
 
 def train_bench(args, ae, D, opt, opt_g, opt_d):
-    print(f"{'training':28s} {'eager fp32 b32':>16s} {'cpu sched b64 bf16':>20s} {'ratio':>7s}")
+    fp32, picked = precision.resolve("fp32"), precision.resolve("auto")
+    print(f"CPU {precision.cpu_name()}; cpu schedule precision: {picked.reason}")
+    print(f"{'training':28s} {'eager fp32 b32':>16s} {'cpu sched b64 ' + picked.name:>20s} {'ratio':>7s}")
     for name, fn in (("stage 1 (samples/s)", lambda B, amp: stage1_step(ae, opt, B, args.words, amp)),
                      ("stage 2 (samples/s)", lambda B, amp: stage2_step(ae, D, opt_g, opt_d, B, args.words, amp))):
         # interleave the two configurations so machine noise hits both alike
         base, fast = [], []
         for _ in range(args.repeats):
-            base.append(throughput(lambda B: fn(B, False), 32, 1))
-            fast.append(throughput(lambda B: fn(B, True), 64, 1))
+            base.append(throughput(lambda B: fn(B, fp32), 32, 1))
+            fast.append(throughput(lambda B: fn(B, picked), 64, 1))
         b, f = statistics.median(base), statistics.median(fast)
         print(f"{name:28s} {b:16.1f} {f:20.1f} {f / b:7.2f}x")
 

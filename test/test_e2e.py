@@ -248,23 +248,43 @@ def _started_pids(proc: NodeProcess, timeout: float = 20.0) -> dict[str, int]:
     raise AssertionError("bringup did not start its nodes:\n" + proc.output())
 
 
-@pytest.mark.parametrize("sig,when", [(signal.SIGINT, "ready"), (signal.SIGTERM, "starting")])
-def test_bringup_stops_every_node_and_leaves_no_process(launch, sig, when):
+@pytest.fixture
+def busy_cpus():
+    """A busy loop on every core while the test runs (each ends by itself after 3 min): a slow machine."""
+    loop = "import time\nt = time.monotonic() + 180\nwhile time.monotonic() < t: pass"
+    procs = [subprocess.Popen([sys.executable, "-c", loop]) for _ in range(os.cpu_count() or 1)]
+    yield len(procs)
+    for p in procs:
+        p.kill()
+        p.wait(5)
+
+
+@pytest.mark.parametrize("sig,when", [(signal.SIGINT, "ready"), (signal.SIGINT, "ready on a loaded CPU"),
+                                      (signal.SIGTERM, "starting")])
+def test_bringup_stops_every_node_and_leaves_no_process(launch, request, sig, when):
+    """Ready means working: when bring-up says "suite ready", every node has said it is up (its log
+    lines come prefixed with its name) and the bridge's physics runs (the line it writes before its
+    first joint state is there), also with every core busy, where "ready" used to come over a second
+    before the bridge had started its physics."""
     need_model()
+    if "loaded" in when:
+        request.getfixturevalue("busy_cpus")
     domain = _bringup_domain()
     bu = launch("t2a_ros.bringup", "--domain-id", str(domain))
     pids = _started_pids(bu)
     assert set(pids) == {"baxter_bridge", "t2a_retarget", "t2a_language"}
     assert {p for p, _ in suite_processes(domain)} >= set(pids.values())
-    if when == "ready":
-        deadline = time.monotonic() + 60
+    if when.startswith("ready"):
+        deadline = time.monotonic() + 120
         while "suite ready" not in bu.output() and time.monotonic() < deadline:
             assert bu.alive(), bu.output()
-            time.sleep(0.1)
+            time.sleep(0.02)
         out = bu.output()
         assert "suite ready" in out, out
+        out = out[:out.index("suite ready")]  # what was said before "ready"
         for name in pids:  # every node's log lines come prefixed with its name
-            assert re.search(rf"^\[{name}\] .*\[{name}\]", out, re.M), f"no prefixed line from {name}:\n{out}"
+            assert re.search(rf"^\[{name}\] .*\[{name}\]", out, re.M), f"no prefixed line from {name} by ready:\n{out}"
+        assert re.search(r"^\[baxter_bridge\] .*simulating Baxter", out, re.M), f"ready before the physics:\n{out}"
     else:
         time.sleep(1.0)  # the nodes are importing: no signal handler of their own yet
     code = bu.stop(sig, timeout=30)

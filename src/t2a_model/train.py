@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import copy
 import csv
+import dataclasses
 import json
 import logging
 import math
@@ -40,9 +41,9 @@ from .checkpoint import save_model_dir
 from .data import load_dataset, mean_first_pose
 from .embedding import PretrainedEmbedding
 from .request import pad_batch
-from .model import (sample_z, Autoencoder, Discriminator, T2AConfig, autoencoder_loss,
+from .model import (sample_z, Autoencoder, Discriminator, Generator, T2AConfig, autoencoder_loss,
                     discriminator_loss, generator_loss, matching_loss)
-from . import metrics
+from . import metrics, precision
 
 log = logging.getLogger("t2a_model.train")
 
@@ -51,19 +52,24 @@ log = logging.getLogger("t2a_model.train")
 #: reconstruction term (0: the paper's G loss); adv: weight of G's adversarial term; k: samples per pair.
 SCHEDULES = {
     "paper": dict(epochs1=250, epochs2=400, batch=32, lr1=5e-5, lr_d=2e-6, lr_g=2e-6, pairs="all", beta1_2=0.9,
-                  amp="none", z_rho=0.0, cls=0.0, rec=0.0, adv=1.0, k=1, rec_mode="best", match=0.0, match_g=0.0, ema=0.0,
-                  fm=0.0, lr_e=0.0, spread=0.0),
+                  amp="fp32", z_rho=0.0, cls=0.0, rec=0.0, adv=1.0, k=1, rec_mode="best", match=0.0, match_g=0.0, ema=0.0,
+                  fm=0.0, lr_e=0.0, spread=0.0, k_exemplars=0, novelty=0.0, novelty_min=0.1),
     # ~1/100 of the paper's optimiser steps, so larger learning rates; D faster than G (two time-scale updates).
     "cpu": dict(epochs1=30, epochs2=130, batch=64, lr1=1e-3, lr_d=1e-3, lr_g=1e-3, pairs="clip", beta1_2=0.5,
-                amp="bf16", z_rho=0.9, cls=0.0, rec=0.1, adv=1.0, k=4, rec_mode="best", match=1.0, match_g=1.0, ema=0.0, fm=0.0, lr_e=0.0,
-                spread=0.0,
+                amp="auto", z_rho=0.9, cls=0.0, rec=0.1, adv=1.0, k=4, rec_mode="best", match=1.0, match_g=1.0, ema=0.0, fm=0.0, lr_e=0.0,
+                spread=0.0, k_exemplars=0, novelty=0.0, novelty_min=0.1,
                 # from stage-2 epoch 40 on: a stronger pull to the data, a weaker matching term and a slower G
                 # (with the first settings alone motion energy overshot the data's: 1.3 x at epoch 35, 2.2 x at 40)
                 settle=(dict(start=40, rec=0.5, match_g=0.5, lr_g=3e-4), dict(start=100, lr_g=1e-4))),
 }
+#: the retrieval-augmented G (t2a_model.retrieval, models/MODEL_CARD.md): the cpu schedule's stage 1, then a G that
+#: edits k retrieved exemplar clips, from stage 1's decoder with its edit layers zero (it starts as the lookup)
+SCHEDULES["retrieval"] = dict(SCHEDULES["cpu"], epochs2=30, k_exemplars=3, lr_g=3e-4, rec=0.1, novelty=1.0,
+                              novelty_min=0.1, settle=())
 CSV_FIELDS = ["stage", "epoch", "wall_s", "loss", "loss_x", "loss_e", "val_loss", "val_loss_x", "val_loss_e",
               "d_loss", "g_loss", "rec_loss", "d_real", "d_fake", "d_wrong", "match_g", "match_d", "val_d_loss", "val_g_loss",
-              "val_diversity", "val_energy_ratio", "val_fid", "val_top3", "val_multimodality", "val_score"]
+              "val_diversity", "val_energy_ratio", "val_fid", "val_top3", "val_multimodality", "val_spread", "val_novelty",
+              "novelty_loss", "val_score"]
 
 
 class Corpus:
@@ -115,6 +121,19 @@ class Corpus:
         ci = torch.as_tensor(pairs[:, 0], device=self.actions.device)
         e, mask = self.sentence_batch(pairs[:, 1])
         return self.actions[ci], e, mask
+
+    def attach_bank(self, bank, training: bool) -> None:
+        """Exemplar candidates for each sentence from ``bank`` (a :class:`t2a_model.retrieval.ExemplarBank`
+        of the training clips): for the training split without the caption groups a sentence describes."""
+        self.bank = bank
+        self.bank_actions = torch.from_numpy(bank.actions).to(self.actions.device)
+        self.candidates = (bank.training_candidates(self.sentences) if training
+                           else np.stack([bank.candidates(s) for s in self.sentences]))
+
+    def exemplars(self, si: np.ndarray, per: int, k: int, rng: np.random.Generator) -> torch.Tensor:
+        """(len(si) * per, k, T, 24): ``per`` samples' exemplars for each sentence index of ``si``."""
+        idx = np.concatenate([self.bank.draw(self.candidates[s], per, k, rng) for s in si])
+        return self.bank_actions[torch.as_tensor(idx, device=self.bank_actions.device)]
 
 
 def _batches(pairs, bs):
@@ -205,8 +224,8 @@ class _InTraining:
     """E and G of a run with the ``generate`` contract of :class:`t2a_model.sample.Text2Action`,
     so that validation runs the evaluator's own code (:func:`t2a_model.evaluate.evaluate_split`)."""
 
-    def __init__(self, E, G, emb):
-        self.E, self.G, self.emb = E, G, emb
+    def __init__(self, E, G, emb, bank=None):
+        self.E, self.G, self.emb, self.bank = E, G, emb, bank
 
     @torch.no_grad()
     def generate(self, sentences, num_samples: int = 1, seed: int | None = None) -> np.ndarray:
@@ -218,7 +237,12 @@ class _InTraining:
         mask = torch.from_numpy(mask).to(dev).repeat_interleave(num_samples, 0)
         gen = None if seed is None else torch.Generator().manual_seed(int(seed))
         z = sample_z(len(e), self.G.cfg, gen, dev)
-        x = normalize_pose(self.G(self.E(e), mask, z).float().cpu().numpy())
+        ex = None
+        if self.G.cfg.k_exemplars:
+            rng = np.random.default_rng(seed)
+            ex = torch.from_numpy(np.concatenate([self.bank.exemplars(s, num_samples, self.G.cfg.k_exemplars, rng)
+                                                  for s in sentences])).to(dev)
+        x = normalize_pose(self.G(self.E(e), mask, z, ex).float().cpu().numpy())
         return x.reshape(len(sentences), num_samples, *x.shape[1:]).astype(np.float32)
 
 
@@ -234,13 +258,16 @@ def validate_stage2(E, G, D, corpus: Corpus, seed: int, emb=None, ds=None, match
     x, e, mask = corpus.batch(pairs)
     h = E(e)
     z = sample_z(len(pairs), G.cfg, gen, x.device)
-    fake = G(h, mask, z)
+    k = G.cfg.k_exemplars
+    rng = np.random.default_rng(seed + 2)
+    fake = G(h, mask, z, corpus.exemplars(pairs[:, 1], 1, k, rng) if k else None)
     d_loss = discriminator_loss(D(x, h, mask), D(fake, h, mask)).item()
     g_loss = generator_loss(D(fake, h, mask)).item()
     si = np.random.default_rng(seed + 1).permutation(len(corpus.sentences))[:max_sentences]
     e, mask = corpus.sentence_batch(np.repeat(si, num_samples))
     z = sample_z(len(si) * num_samples, G.cfg, gen, e.device)
-    samples = G(E(e), mask, z).cpu().numpy().reshape(len(si), num_samples, G.cfg.T_o, -1)
+    ex = corpus.exemplars(si, num_samples, k, rng) if k else None
+    samples = G(E(e), mask, z, ex).cpu().numpy().reshape(len(si), num_samples, G.cfg.T_o, -1)
     real = corpus.actions.cpu().numpy()
     out = {
         "val_d_loss": float(d_loss), "val_g_loss": float(g_loss),
@@ -250,16 +277,17 @@ def validate_stage2(E, G, D, corpus: Corpus, seed: int, emb=None, ds=None, match
     if matcher is not None:
         from .evaluate import evaluate_split
 
-        r = evaluate_split(ds, "val", matcher, {"gan": _InTraining(E, G, emb)}, samples=num_samples, seed=seed,
-                           fid_repeats=4)["gan"]
+        r = evaluate_split(ds, "val", matcher, {"gan": _InTraining(E, G, emb, getattr(corpus, "bank", None))},
+                           samples=num_samples, seed=seed, fid_repeats=4)["gan"]
         out.update(val_fid=r["fid"], val_top3=r["r_precision_top3"], val_multimodality=r["multimodality"],
-                   val_energy_ratio=r["motion_energy_ratio"])
+                   val_energy_ratio=r["motion_energy_ratio"], val_spread=r["spread_ratio"],
+                   val_novelty=r["novelty_ratio"])
     G.train()
     D.train()
     return out
 
 
-def stage2_score(v: dict, real_group_distance: float) -> float:
+def stage2_score(v: dict, real_group_distance: float, exemplars: bool = False) -> float:
     """Model selection on val (lower is better).
 
     With the matcher's figures: FID minus twice R-precision top-3 (the two targets), plus
@@ -267,7 +295,10 @@ def stage2_score(v: dict, real_group_distance: float) -> float:
     data's and diversity of at least 30% of the within-group distance of real clips."""
     energy = abs(math.log(max(v["val_energy_ratio"], 1e-6)))
     if "val_fid" in v:
-        return v["val_fid"] - 2.0 * v["val_top3"] + energy
+        # a retrieval-augmented G is also held to the targets a lookup cannot meet: samples that are not copies
+        # of training clips (novelty >= 0.5 x the real held-out clips') and that vary (spread >= 0.7 x real)
+        short = 2.0 * (max(0.0, 0.5 - v["val_novelty"]) + max(0.0, 0.7 - v["val_spread"])) if exemplars else 0.0
+        return v["val_fid"] - 2.0 * v["val_top3"] + energy + short
     return energy + max(0.0, 1.0 - v["val_diversity"] / (metrics.DIVERSITY_FRACTION * real_group_distance))
 
 
@@ -326,6 +357,14 @@ def posture_spread_loss(fk: torch.Tensor, group_actions: torch.Tensor, valid: to
     return (((pf - sr.detach()) ** 2).sum(-1) * keep).sum() / keep.sum().clamp_min(1)
 
 
+def novelty_loss(fake: torch.Tensor, base: torch.Tensor, minimum: float) -> torch.Tensor:
+    """How far each sample's edit of its exemplar falls short of ``minimum`` (RMS per pose value):
+    mean of relu(minimum - rms(fake - base)). A retrieval-augmented G must not return its exemplar
+    unchanged (the lookup's novelty is 0; real held-out clips are 0.16 from their nearest training clip)."""
+    rms = ((fake - base) ** 2).mean((1, 2)).clamp_min(1e-12).sqrt()
+    return F.relu(minimum - rms).mean()
+
+
 def stage2_step(E, G, D, opt_d, opt_g, corpus: Corpus, b: np.ndarray, sched: dict, amp, rng, opt_e=None) -> np.ndarray:
     """One D step and one G step of Algorithm 1 on the pairs ``b``.
 
@@ -355,8 +394,9 @@ def stage2_step(E, G, D, opt_d, opt_g, corpus: Corpus, b: np.ndarray, sched: dic
             h_w = E(e_w)
     hk, mk = h.repeat_interleave(K, 0), mask.repeat_interleave(K, 0)
     z = sample_z(B * K, G.cfg, device=x.device)
+    ex = corpus.exemplars(b[:, 1], K, G.cfg.k_exemplars, rng) if G.cfg.k_exemplars else None  # (B K, k, T, 24)
     with amp():
-        fake = G(h_g.repeat_interleave(K, 0) if train_e else hk, mk, z)  # (B K, T, 24)
+        fake = G(h_g.repeat_interleave(K, 0) if train_e else hk, mk, z, ex)  # (B K, T, 24)
         # D step: maximise log D(x, c) + log(1 - D(G(z, c), c)) (Eq. 1) [+ log(1 - D(x, c'))]
         real_logit = D(x, h, mask).float()
         fake_logit = D(fake[::K].detach(), h, mask).float()
@@ -388,9 +428,9 @@ def stage2_step(E, G, D, opt_d, opt_g, corpus: Corpus, b: np.ndarray, sched: dic
         tgt = corpus.actions[mem.clamp_min(0)]  # (B, M, T, 24)
         err = ((fk[:, :, None] - tgt[:, None]) ** 2).sum(-1).mean(-1)  # (B, K, M)
         err = err.masked_fill(~valid[:, None], float("inf"))
-        precision = err.min(2).values.mean()
+        near = err.min(2).values.mean()
         cover = err.min(1).values  # (B, M)
-        rec = precision + (cover.masked_fill(~valid, 0).sum(1) / valid.sum(1)).mean()
+        rec = near + (cover.masked_fill(~valid, 0).sum(1) / valid.sum(1)).mean()
     else:
         err = ((fk - x[:, None]) ** 2).sum(-1).mean(-1)  # (B, K)
         rec = err.min(1).values.mean()
@@ -406,6 +446,10 @@ def stage2_step(E, G, D, opt_d, opt_g, corpus: Corpus, b: np.ndarray, sched: dic
     if sched.get("spread", 0.0):
         mem = corpus.members[torch.as_tensor(b[:, 0], device=dev)]  # (B, M)
         loss = loss + sched["spread"] * posture_spread_loss(fk, corpus.actions[mem.clamp_min(0)], mem >= 0)
+    lnov = torch.zeros(())
+    if ex is not None and sched.get("novelty", 0.0):  # an edit smaller than novelty_min returns the exemplar
+        lnov = novelty_loss(fake.float(), ex[:, 0], sched["novelty_min"])
+        loss = loss + sched["novelty"] * lnov
     opt_g.zero_grad(set_to_none=True)
     if opt_e is not None:
         opt_e.zero_grad(set_to_none=True)
@@ -417,7 +461,7 @@ def stage2_step(E, G, D, opt_d, opt_g, corpus: Corpus, b: np.ndarray, sched: dic
         opt_e.step()
     d_wrong = (torch.sigmoid(wrong_logit.detach()) * mismatch).sum() / mismatch.sum().clamp_min(1) if wrong_logit is not None else torch.tensor(float("nan"))
     return np.array([ld.item(), lg.item(), rec.item(), torch.sigmoid(real_logit).mean().item(),
-                     torch.sigmoid(fake_logit).mean().item(), float(d_wrong), lmg.item(), lm.item()])
+                     torch.sigmoid(fake_logit).mean().item(), float(d_wrong), lmg.item(), lm.item(), lnov.item()])
 
 
 def _frozen_copy(module: torch.nn.Module) -> torch.nn.Module:
@@ -453,7 +497,9 @@ def parse_args(argv=None):
     ap.add_argument("--lr-d", dest="lr_d", type=float, help="stage-2 Adam learning rate for D")
     ap.add_argument("--lr-g", dest="lr_g", type=float, help="stage-2 Adam learning rate for G")
     ap.add_argument("--pairs", choices=("all", "clip"), help="an epoch is every pair, or one caption per clip")
-    ap.add_argument("--amp", choices=("none", "bf16"), help="bfloat16 autocast for the forward passes")
+    ap.add_argument("--amp", choices=(*precision.CHOICES, *precision.ALIASES),
+                    help="precision of the forward passes: bf16 autocast, fp32, or auto: bf16 where a probe "
+                    "shows it works on this machine, else fp32 (t2a_model.precision; 'none' = fp32)")
     ap.add_argument("--z-rho", dest="z_rho", type=float, help="frame-to-frame correlation of z (0: i.i.d., the paper; 1: one z per sample)")
     ap.add_argument("--cls", type=float, help="weight of D's mismatched-sentence term (0: the paper's D)")
     ap.add_argument("--rec", type=float, help="weight of G's best-of-k reconstruction term (0: the paper's G loss)")
@@ -543,13 +589,26 @@ def epoch_settings(sched: dict, epoch: int) -> dict:
     return out
 
 
+def stage2_generator(ae: Autoencoder, sched: dict) -> Generator:
+    """Stage 2's G: the stage-1 decoder itself (its weights shared), or for ``k_exemplars`` > 0 a
+    retrieval-augmented G started from them with its edit layers zero (:meth:`Generator.make_residual`)."""
+    k = int(sched.get("k_exemplars") or 0)
+    if not k:
+        return ae.G
+    G = Generator(dataclasses.replace(ae.cfg, k_exemplars=k)).to(ae.G.x0.device)
+    missing, unexpected = G.load_state_dict(ae.G.state_dict(), strict=False)
+    assert missing == ["W_r.weight"] and not unexpected, (missing, unexpected)
+    G.make_residual()
+    return G
+
+
 def run_stage2(ae, train: Corpus, val: Corpus, sched: dict, args, run: Path, amp, losses: LossLog, t_start,
                validation: dict, real_group_distance: float) -> float:
     """Stage 2 (Algorithm 1): E frozen, G from stage 1's decoder, D new; keeps the best on val."""
     from tqdm import tqdm
 
     device = ae.G.x0.device
-    E, G, D = ae.E, ae.G, Discriminator(ae.cfg).to(device)  # G shares the stage-1 decoder's weights
+    E, G, D = ae.E, stage2_generator(ae, sched), Discriminator(ae.cfg).to(device)
     betas = (sched["beta1_2"], 0.999)
     opt_d = torch.optim.Adam(D.parameters(), lr=sched["lr_d"], betas=betas)
     opt_g = torch.optim.Adam(G.parameters(), lr=sched["lr_g"], betas=betas)
@@ -579,7 +638,7 @@ def run_stage2(ae, train: Corpus, val: Corpus, sched: dict, args, run: Path, amp
             group["lr"] = step_sched["lr_d"]
         rng = np.random.default_rng((args.seed, 2, epoch))
         torch.manual_seed(args.seed * 100003 + 7919 + epoch)
-        tot, n = np.zeros(8), 0
+        tot, n = np.zeros(9), 0
         for b in _batches(train.epoch_pairs(sched["pairs"], rng), sched["batch"]):
             if len(b) < 2:
                 continue
@@ -591,12 +650,12 @@ def run_stage2(ae, train: Corpus, val: Corpus, sched: dict, args, run: Path, amp
         tot /= n
         row = {"stage": 2, "epoch": epoch + 1, "wall_s": round(time.perf_counter() - t_start, 1),
                "d_loss": tot[0], "g_loss": tot[1], "rec_loss": tot[2], "d_real": tot[3], "d_fake": tot[4],
-               "d_wrong": tot[5], "match_g": tot[6], "match_d": tot[7]}
+               "d_wrong": tot[5], "match_g": tot[6], "match_d": tot[7], "novelty_loss": tot[8]}
         if (epoch + 1) % args.checkpoint_every == 0 or epoch + 1 == sched["epochs2"]:
             G_out = G if G_ema is None else G_ema  # the average is what is validated and kept, once there is one
             v = validate_stage2(E, G_out, D, val, seed=args.seed, **validation)
             E.train(train_e)
-            score = float(stage2_score(v, real_group_distance))
+            score = float(stage2_score(v, real_group_distance, bool(G.cfg.k_exemplars)))
             row.update(v, val_score=score)
             if score < best:
                 best = score
@@ -654,10 +713,16 @@ def _setup(args, sched: dict, ds, run: Path, device) -> tuple[Autoencoder, Pretr
     cfg = T2AConfig(n_e=emb.dim, n=32, n_x_proj=32, n_e_proj=16) if args.tiny else T2AConfig(n_e=emb.dim)
     cfg.z_rho = float(sched["z_rho"])
     train, val = Corpus(train_clips, emb, device, cfg.max_words), Corpus(val_clips, emb, device, cfg.max_words)
+    if sched.get("k_exemplars"):
+        from .retrieval import ExemplarBank
+
+        bank = ExemplarBank(train_clips)
+        train.attach_bank(bank, training=True)
+        val.attach_bank(bank, training=False)
     info = {"schedule": args.schedule, **sched, "seed": args.seed, "split_seed": args.split_seed,
             "embedding": emb.source, "train_clips": len(train_clips), "train_pairs": int(len(train.pairs)),
             "val_pairs": int(len(val.pairs)), "device": str(device), "torch_threads": torch.get_num_threads(),
-            "machine": platform.processor() or platform.machine(),
+            "machine": platform.machine(), "cpu": precision.cpu_name(),
             "real_within_group_distance": metrics.within_group_distance(ds.split("train"))}
     ae = Autoencoder(cfg).to(device)
     ae.G.x0.copy_(torch.from_numpy(mean_first_pose(train_clips)))
@@ -670,15 +735,18 @@ def main(argv=None) -> int:
     try:
         sched = resolve_schedule(args)
         device = _device(args)
+        prec = precision.resolve(sched["amp"], device.type)
         ds = load_dataset(args.data, seed=args.split_seed)
     except ValueError as exc:  # DatasetError is one
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    amp = lambda: torch.autocast(device.type, dtype=torch.bfloat16, enabled=sched["amp"] == "bf16")  # noqa: E731
+    log.info("precision: %s", prec.reason)
+    amp = lambda: prec.autocast(device.type)  # noqa: E731
     torch.manual_seed(args.seed)
     run = Path(args.run_dir)
     run.mkdir(parents=True, exist_ok=True)
     ae, emb, train, val, info = _setup(args, sched, ds, run, device)
+    info.update(precision=prec.name, precision_reason=prec.reason)
     log.info("training with %s", json.dumps(info))
     losses = LossLog(run / "losses.csv", args.resume)
     t_start = time.perf_counter()
@@ -704,6 +772,19 @@ def export(run: Path, out: Path, cfg: T2AConfig, emb, info: dict, device="cpu") 
     """Write ``out/t2a_baseline`` (stage 1's best) and ``out/t2a_gan`` (stage 2's best)."""
     ae = Autoencoder(cfg).to(device)
     s1_best = run / "stage1_best.pt"
+    k = int(info.get("k_exemplars") or 0)
+    if k:  # the retrieval-augmented G alone (its stage 1 is the cpu schedule's)
+        s2_best = run / "stage2_best.pt"
+        if s1_best.is_file() and s2_best.is_file():
+            ck, ck2 = _load(s1_best, device), _load(s2_best, device)
+            ae.load_state_dict(ck["model"])
+            G = Generator(dataclasses.replace(cfg, k_exemplars=k)).to(device)
+            G.load_state_dict(ck2["G"])
+            save_model_dir(out / "t2a_retrieval", G.cfg, ae.E, G, emb, "retrieval",
+                           {**info, "stage1_epoch": ck["epoch"], "stage2_epoch": ck2["epoch"],
+                            **{k_: ck2[k_] for k_ in ck2 if k_.startswith("val_") or k_ == "score"}})
+            log.info("exported %s", out / "t2a_retrieval")
+        return
     if s1_best.is_file():
         ck = _load(s1_best, device)
         ae.load_state_dict(ck["model"])

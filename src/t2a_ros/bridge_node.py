@@ -163,12 +163,13 @@ class BridgeNode(Node):
         self._reporter.start()
         self.runner = RealTimeRunner(self.sim, real_time=bool(self.get_parameter("real_time").value),
                                      tick_period=1.0 / rate, on_tick=self._on_tick)
-        self.runner.start()
-        self.create_timer(0.5, self._watchdog)
+        # said before the physics starts: the first joint state (which makes the bring-up say "ready") follows it
         self.get_logger().info(
             f"simulating Baxter: {len(self.sim.joint_names)} joints, step {self.sim.time_step * 1e3:g} ms, "
             f"joint states at {rate:g} Hz, {'real time' if self.runner.real_time else 'unpaced'}"
             f"{f', sim time on {CLOCK_TOPIC}' if self.sim_time else ''}")
+        self.runner.start()
+        self.create_timer(0.5, self._watchdog)
 
     @staticmethod
     def _check_rate(rate: float, time_step: float) -> None:

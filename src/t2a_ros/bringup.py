@@ -36,9 +36,9 @@ starts nothing and exits with code 3 and a message saying how to pick another do
 every trajectory.
 
 The launcher says "suite ready" once the ROS graph shows every node with the publishers and
-subscriptions :data:`t2a_ros.interface.NODE_INTERFACES` lists for it (:class:`GraphWatch`, a
-node ``t2a_bringup_<pid>`` in its own rclpy context on the children's domain); it reads no
-node's log text.
+subscriptions :data:`t2a_ros.interface.NODE_INTERFACES` lists for it and the bridge's joint
+states arrive (:class:`GraphWatch`, a node ``t2a_bringup_<pid>`` in its own rclpy context on the
+children's domain); it reads no node's log text.
 
 :class:`Suite` is the reusable part (the demo and the latency benchmark start the suite
 with it); it starts no rclpy context of its own (only :meth:`Suite.wait_ready` does, through
@@ -59,8 +59,10 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, Sequence
 
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
 from t2a_ros.interface import (BRIDGE_NODE, LANGUAGE_NODE, NAME_CHECK_S, NODE_INTERFACES, RETARGET_NODE, SUITE_NODES,
-                               VIEWER_NODE)
+                               TOPIC_TYPES, VIEWER_NODE)
 
 #: The order nodes start in (the robot first, so a joint state exists when the rest are up).
 NODES = SUITE_NODES
@@ -70,6 +72,8 @@ MODULES = {
     LANGUAGE_NODE: "t2a_ros.language_node",
     VIEWER_NODE: "t2a_ros.viewer",  #: only with --viewer; not one of the suite's nodes
 }
+#: the readers of the ``serves`` topics: best effort hears reliable and best-effort writers; the last only
+HEARD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 #: the environment variables that decide which ROS graph a process sees
 GRAPH_ENV = ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS", "ROS_LOCALHOST_ONLY")
 PR_SET_PDEATHSIG = 1
@@ -300,13 +304,24 @@ class Suite:
         self.stop()
 
 
+def _message_class(type_name: str):
+    """The message class of a ``pkg/msg/Name`` type name."""
+    import importlib
+
+    pkg, _, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), name)
+
+
 class GraphWatch:
     """This process's view of the ROS graph that ``env`` (the children's environment) selects.
 
     Its own rclpy context (no signal handlers: the launcher keeps its own) and a node
-    ``t2a_bringup_<pid>``; the graph needs no spinning. A node is up once the graph lists it
+    ``t2a_bringup_<pid>``, spun by :meth:`missing`. A node is up once the graph lists it
     with every publisher and subscription of its :data:`t2a_ros.interface.NODE_INTERFACES`
-    entry: each node creates them only after its model, retargeter or simulation is loaded.
+    entry (each node creates them only after its model, retargeter or simulation is loaded)
+    and, where the entry names a topic it ``serves``, a message on it has been heard: the
+    bridge's writers exist before its physics thread runs, and on a slow machine the graph
+    showed them over a second before the first joint state.
     Start it after the children (it starts DDS threads; forking with threads is fragile).
     """
 
@@ -335,11 +350,21 @@ class GraphWatch:
                     os.environ[k] = v
         self.node = Node(f"t2a_bringup_{os.getpid()}", context=self.context, enable_rosout=False,
                          start_parameter_services=False)
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.heard: set[str] = set()  # the NODE_INTERFACES ``serves`` topics a message was heard on
+        for topic in sorted({i.serves for i in NODE_INTERFACES.values() if i.serves}):
+            self.node.create_subscription(_message_class(TOPIC_TYPES[topic]), topic,
+                                          lambda _msg, topic=topic: self.heard.add(topic), HEARD_QOS)
 
     def missing(self, names: Iterable[str], namespace: str = "/") -> list[str]:
         """Those of ``names`` that the graph does not show up (yet), in the order given."""
         from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
+        for _ in range(3):  # take what has arrived on the ``serves`` topics (returns at once when nothing has)
+            self.executor.spin_once(timeout_sec=0.0)
         present = set(self.node.get_node_names_and_namespaces())
         out = []
         for name in names:
@@ -357,9 +382,12 @@ class GraphWatch:
                 continue
             if not (set(want.publishes) <= pubs and set(want.subscribes) <= subs):
                 out.append(name)
+            elif want.serves and want.serves not in self.heard:
+                out.append(name)
         return out
 
     def close(self) -> None:
+        self.executor.shutdown()
         self.node.destroy_node()
         self.context.try_shutdown()
 

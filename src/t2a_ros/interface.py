@@ -115,17 +115,22 @@ TOPIC_QOS = {
 
 @dataclass(frozen=True)
 class NodeInterface:
-    """The topics a node has once it is up (optional ones, like ``/clock``, left out)."""
+    """The topics a node has once it is up (optional ones, like ``/clock``, left out), and ``serves``:
+    a topic it publishes on unasked once it works, so that it is up only when a message on it has been
+    heard (the bridge creates its writers before its physics thread runs; its joint states show that
+    the robot is simulated)."""
 
     publishes: tuple[str, ...]
     subscribes: tuple[str, ...]
+    serves: str = ""
 
 
 NODE_INTERFACES = {
     LANGUAGE_NODE: NodeInterface(publishes=(STATUS_TOPIC, POSE_TOPIC, SKELETON_TOPIC), subscribes=(SENTENCE_TOPIC,)),
     RETARGET_NODE: NodeInterface(publishes=(STATUS_TOPIC, TRAJECTORY_TOPIC),
                                  subscribes=(JOINT_STATES_TOPIC, POSE_TOPIC)),
-    BRIDGE_NODE: NodeInterface(publishes=(STATUS_TOPIC, JOINT_STATES_TOPIC), subscribes=(TRAJECTORY_TOPIC,)),
+    BRIDGE_NODE: NodeInterface(publishes=(STATUS_TOPIC, JOINT_STATES_TOPIC), subscribes=(TRAJECTORY_TOPIC,),
+                               serves=JOINT_STATES_TOPIC),
     #: not one of SUITE_NODES: started by ``bringup --viewer`` or by hand
     VIEWER_NODE: NodeInterface(publishes=(SENTENCE_TOPIC,), subscribes=(JOINT_STATES_TOPIC, POSE_TOPIC, STATUS_TOPIC)),
 }

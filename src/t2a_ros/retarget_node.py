@@ -86,9 +86,10 @@ class RetargetNode(Node):
         # statuses and newer pose sequences meanwhile
         self.work = LatestWork(self.on_pose_sequence, self.get_logger(), name="retargeting")
         self.sentences = SentenceBook(self)
+        # said before the readers exist, which make the bring-up count the node as up: its log shows it by then
+        self.get_logger().info(f"ready: {POSE_TOPIC} -> {TRAJECTORY_TOPIC}")
         self.create_subscription(JointState, JOINT_STATES_TOPIC, self.on_joint_state, JOINT_STATES_LATEST_QOS)
         self.create_subscription(Float32MultiArray, POSE_TOPIC, self.on_pose_message, REQUEST_READER_QOS)
-        self.get_logger().info(f"ready: {POSE_TOPIC} -> {TRAJECTORY_TOPIC}")
 
     def on_set_parameters(self, params) -> SetParametersResult:
         values = {p.name: p.value for p in params}
