@@ -117,6 +117,20 @@ def test_diversity_and_multimodality_known_values():
         multimodality([np.ones((1, 2))])
 
 
+def test_spread_and_novelty_known_values():
+    from t2a_model.metrics import novelty, sentence_spread
+
+    rng = np.random.default_rng(3)
+    train = rng.normal(size=(50, 32, 24))
+    assert np.allclose(novelty(train[:7], train), 0.0, atol=1e-6)  # a copy of a training clip
+    shifted = train[:5] + 0.25  # every value 0.25 away from its source: RMS 0.25 (nothing nearer)
+    np.testing.assert_allclose(novelty(shifted, train), 0.25, rtol=1e-6)
+    two = np.stack([np.zeros((2, 32, 24)), np.stack([np.zeros((32, 24)), np.full((32, 24), 0.5)])])
+    np.testing.assert_allclose(sentence_spread(two), [0.0, 0.5 * np.sqrt(32 * 24)])
+    with pytest.raises(ValueError, match="differ in shape"):
+        novelty(train[:2, :10], train)
+
+
 def test_asymmetry_zero_for_mirrored_arms():
     rng = np.random.default_rng(0)
     x = rng.normal(size=(3, 32, 8, 3))
@@ -236,7 +250,7 @@ def test_evaluate_cli_writes_all_metrics(eval_fixture):
     r = json.loads((out / "metrics.json").read_text())
     assert r["split"] == "test" and set(r["splits"]) == {"test", "val"}
     keys = ("fid", "r_precision_top1", "r_precision_top2", "r_precision_top3", "matching_distance", "diversity",
-            "multimodality", "motion_energy", "asymmetry")
+            "multimodality", "motion_energy", "asymmetry", "spread", "spread_ratio", "novelty", "novelty_ratio")
     for split in ("test", "val"):
         for row in ("gan", "baseline", "real", "random"):
             d = r["splits"][split][row]
@@ -245,6 +259,8 @@ def test_evaluate_cli_writes_all_metrics(eval_fixture):
     assert r["gan"] == r["splits"]["test"]["gan"]
     assert r["real"]["motion_energy_ratio"] == 1.0
     assert r["baseline"]["multimodality"] < 1e-6  # the baseline ignores z: one motion per caption
+    assert r["baseline"]["spread"] < 1e-6 and r["gan"]["spread"] > 1e-3
+    assert r["random"]["novelty"] < 1e-6 and r["real"]["novelty"] > 0  # random rows are training clips
     assert r["gan"]["multimodality"] > 1e-3
     assert "| gan |" in (out / "metrics.md").read_text() and "| gan |" in res.stdout
     assert (out / "metrics_test.png").stat().st_size > 5000 and (out / "metrics_val.png").stat().st_size > 5000

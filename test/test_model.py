@@ -282,6 +282,35 @@ def test_fast_numpy_decoder_matches_the_torch_generator():
                     assert not np.allclose(out[0], out[-1], atol=1e-3)
 
 
+def test_fast_numpy_decoder_matches_the_retrieval_augmented_generator():
+    """The NumPy twin of a retrieval-augmented G (exemplars per sample) equals the torch module; with its
+    edit layers zero (as training starts) G returns its first exemplar unchanged."""
+    from t2a_model.fastgen import FastGenerator
+    from t2a_model.model import sample_z
+
+    torch.manual_seed(4)
+    cfg = T2AConfig(n=32, n_x_proj=24, n_e_proj=16, n_e=16, z_rho=0.9, k_exemplars=3)
+    E, G = TextEncoder(cfg), Generator(cfg)
+    e = torch.randn(2, 5, cfg.n_e)
+    mask = torch.tensor([[1] * 5, [1] * 3 + [0] * 2], dtype=torch.bool)
+    with torch.no_grad():
+        h = E(e)
+        ex = torch.randn(2 * 4, 3, cfg.T_o, cfg.n_x)
+        z = sample_z(8, cfg, torch.Generator().manual_seed(1))
+        G.make_residual()
+        torch.testing.assert_close(G(h.repeat_interleave(4, 0), mask.repeat_interleave(4, 0), z, ex), ex[:, 0])
+        for p in (G.W_x.weight, G.W_x.bias, G.W_r.weight):
+            p.copy_(torch.randn_like(p) * 0.3)
+        ref = G(h.repeat_interleave(4, 0), mask.repeat_interleave(4, 0), z, ex).numpy()
+        out = FastGenerator(G)(h.numpy(), mask.numpy(), z.numpy(), reps=4, exemplars=ex.numpy())
+        np.testing.assert_allclose(out, ref, atol=1e-5, rtol=1e-5)
+        assert not np.allclose(out, ex[:, 0].numpy(), atol=1e-2)  # the edit is not nothing
+        with pytest.raises(ValueError, match="exemplars"):
+            G(h, mask, z[:2])
+        with pytest.raises(ValueError, match="exemplars"):
+            FastGenerator(G)(h.numpy(), mask.numpy(), z[:2].numpy())
+
+
 def test_sample_z_is_the_ar1_recursion_bit_for_bit():
     """Seeds keep giving the same z: sample_z equals the plain torch recursion exactly."""
     from t2a_model.model import sample_z

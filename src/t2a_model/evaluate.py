@@ -28,6 +28,11 @@ Metrics (Guo et al. 2022, adapted to this dataset's caption groups):
 * ``multimodality``: mean pairwise feature distance among the samples of one caption
   (real: among the clips of one caption group), averaged over captions.
 * ``motion_energy``, ``asymmetry`` (see :func:`asymmetry`), and their ratios to the real clips'.
+* ``spread``: raw-pose (flattened 32 x 24) mean pairwise distance of one caption's samples, averaged
+  over captions (``spread_min_ratio``: the lowest caption's); real: the within-group distance of the
+  split's clips. ``spread_ratio`` = spread / real's.
+* ``novelty``: raw RMS distance of each motion to its nearest training clip, averaged (0 for the
+  lookup and the random clips, which are training clips); ``novelty_ratio`` = / the real held-out clips'.
 
 Writes ``OUT/metrics.json`` (top-level rows: the first split evaluated, test by default;
 all splits under ``splits``), ``OUT/metrics.md``, ``OUT/metrics_<split>.png`` and
@@ -54,9 +59,9 @@ from .pose import NUM_FRAMES, POSE_DIM
 
 log = logging.getLogger("t2a_model.evaluate")
 
-ROWS = ("real", "gan", "baseline", "nearest", "random")
+ROWS = ("real", "retrieval", "gan", "baseline", "nearest", "random")
 METRICS = ("fid", "r_precision_top1", "r_precision_top2", "r_precision_top3", "matching_distance",
-           "diversity", "multimodality", "motion_energy", "asymmetry")
+           "diversity", "multimodality", "motion_energy", "asymmetry", "spread", "novelty")
 
 
 # -- the evaluation of one split ------------------------------------------------------------
@@ -112,10 +117,21 @@ def evaluate_split(ds, split: str, matcher, models: dict, samples: int = 10, see
                   for a, _ in halves]
     random_clip = rng.integers(len(pool), size=(S, K))
     e_real, a_real = metrics.motion_energy(real), asymmetry(real)
+    pool_actions = np.stack([c.action for c in pool])
+    spread_real = metrics.within_group_distance(clips) if any(
+        sum(c.group == g for c in clips) > 1 for g in {c.group for c in clips}) else float("nan")
+    novelty_real = float(metrics.novelty(real, pool_actions).mean())
 
     def claims(actions: np.ndarray) -> dict:
         e, a = metrics.motion_energy(actions), asymmetry(actions)
-        return {"motion_energy": e, "asymmetry": a, "motion_energy_ratio": e / e_real, "asymmetry_ratio": a / a_real}
+        nov = float(metrics.novelty(actions, pool_actions).mean())
+        return {"motion_energy": e, "asymmetry": a, "motion_energy_ratio": e / e_real, "asymmetry_ratio": a / a_real,
+                "novelty": nov, "novelty_ratio": nov / novelty_real}
+
+    def spread(actions: np.ndarray) -> dict:  # actions (S, K, 32, 24)
+        per = metrics.sentence_spread(actions)
+        return {"spread": float(per.mean()), "spread_ratio": float(per.mean() / spread_real),
+                "spread_min_ratio": float(per.min() / spread_real)}
 
     out = {"split": split, "clips": len(clips), "captions": S, "caption_groups": len({c.group for c in clips}),
            "samples_per_caption": K, "fid_half_size": int(len(halves[0][0]))}
@@ -127,7 +143,8 @@ def evaluate_split(ds, split: str, matcher, models: dict, samples: int = 10, see
                    **r_precision(mf[pair_clip], tf, pair_sent, pair_distr,
                                  item_groups=np.array([clips[c].group for c in pair_clip])),
                    "diversity": diversity(mf, diversity_pairs, seed),
-                   "multimodality": multimodality([mf[g] for g in groups.values()]), **claims(real)}
+                   "multimodality": multimodality([mf[g] for g in groups.values()]), **claims(real),
+                   "spread": spread_real, "spread_ratio": 1.0, "spread_min_ratio": float("nan")}
 
     def sample_row(actions: np.ndarray) -> dict:  # actions (S, K, 32, 24)
         f = matcher.motion_features(actions.reshape(S * K, NUM_FRAMES, POSE_DIM)).reshape(S, K, -1)
@@ -135,7 +152,8 @@ def evaluate_split(ds, split: str, matcher, models: dict, samples: int = 10, see
         return {"fid": float(np.mean(fids)), "fid_std": float(np.std(fids)),
                 **r_precision(f.reshape(S * K, -1), tf, gen_true, gen_distr, item_groups=gen_groups),
                 "diversity": diversity(f.reshape(S * K, -1), diversity_pairs, seed),
-                "multimodality": multimodality(list(f)), **claims(actions.reshape(S * K, NUM_FRAMES, POSE_DIM))}
+                "multimodality": multimodality(list(f)), **claims(actions.reshape(S * K, NUM_FRAMES, POSE_DIM)),
+                **spread(actions)}
 
     generated = {}
     for name, model in models.items():
@@ -143,7 +161,6 @@ def evaluate_split(ds, split: str, matcher, models: dict, samples: int = 10, see
         generated[name] = generate_all(model, sentences, K, seed)
         out[name] = sample_row(generated[name])
         log.info("%s/%s: %d x %d samples evaluated in %.1f s", split, name, S, K, time.perf_counter() - t0)
-    pool_actions = np.stack([c.action for c in pool])
     out["random"] = sample_row(pool_actions[random_clip])
     out["_generated"] = generated  # for quality(); removed before writing
     return out
@@ -169,8 +186,8 @@ def quality(clips, generated: dict, real_group_distance: float) -> dict:
 # -- reporting ----------------------------------------------------------------------------------
 def markdown_table(r: dict) -> str:
     head = ("| | FID ↓ | R-prec. top-1 ↑ | top-2 ↑ | top-3 ↑ | matching dist. ↓ | diversity → | "
-            "multimodality | motion energy (× real) | asymmetry (× real) |")
-    rows = [head, "| --- |" + " ---: |" * 9]
+            "multimodality | motion energy (× real) | asymmetry (× real) | spread (× real) | novelty (× real) |")
+    rows = [head, "| --- |" + " ---: |" * 11]
     for k in ROWS:
         if k not in r:
             continue
@@ -179,7 +196,8 @@ def markdown_table(r: dict) -> str:
                     f"{d['r_precision_top1_std']:.3f} | {d['r_precision_top2']:.3f} | {d['r_precision_top3']:.3f} ± "
                     f"{d['r_precision_top3_std']:.3f} | {d['matching_distance']:.3f} | "
                     f"{d['diversity']:.3f} | {d['multimodality']:.3f} | {d['motion_energy']:.4f} "
-                    f"({d['motion_energy_ratio']:.2f}) | {d['asymmetry']:.3f} ({d['asymmetry_ratio']:.2f}) |")
+                    f"({d['motion_energy_ratio']:.2f}) | {d['asymmetry']:.3f} ({d['asymmetry_ratio']:.2f}) | "
+                    f"{d['spread']:.2f} ({d['spread_ratio']:.2f}) | {d['novelty']:.3f} ({d['novelty_ratio']:.2f}) |")
     return "\n".join(rows)
 
 
@@ -188,7 +206,10 @@ LEGEND = ("FID and matching distance: lower is better; R-precision: higher (chan
           "real: spread across the clips of one caption group); motion energy and asymmetry: the value and, in "
           "brackets, its ratio to the real clips'. Features: models/t2a_matcher (128-dim, unit length). "
           "FID: mean ± std over random halvings of the real clips (same sample size for every row); "
-          "R-precision ± std over bootstrap resamplings of the caption groups.")
+          "R-precision ± std over bootstrap resamplings of the caption groups. "
+          "Spread: mean pairwise raw-pose distance of one caption's samples (real: of one caption group's clips), "
+          "averaged over captions; novelty: RMS raw-pose distance of a motion to its nearest training clip "
+          "(0: a copy; real: the held-out clips').")
 
 
 def plot_metrics(r: dict, png: Path) -> None:
@@ -198,8 +219,8 @@ def plot_metrics(r: dict, png: Path) -> None:
     import matplotlib.pyplot as plt
 
     names = [k for k in ROWS if k in r]
-    colors = {"real": "#4c72b0", "gan": "#dd8452", "baseline": "#55a868", "nearest": "#8172b3", "random": "#8c8c8c"}
-    fig, axes = plt.subplots(2, 5, figsize=(16, 6))
+    colors = {"real": "#4c72b0", "retrieval": "#c44e52", "gan": "#dd8452", "baseline": "#55a868", "nearest": "#8172b3", "random": "#8c8c8c"}
+    fig, axes = plt.subplots(3, 4, figsize=(14, 9))
     for ax, m in zip(axes.flat, METRICS):
         vals = [r[k][m] for k in names]
         err = [r[k]["fid_std"] for k in names] if m == "fid" else None
@@ -235,6 +256,8 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=10, help="samples (z draws) per caption (default 10)")
     ap.add_argument("--gan", default="gan", help="'gan' (the shipped GAN) or a model folder")
     ap.add_argument("--baseline", default="baseline", help="'baseline' (the shipped baseline) or a model folder")
+    ap.add_argument("--retrieval", default="retrieval", help="'retrieval' (the shipped retrieval-augmented GAN, "
+                    "when models/t2a_retrieval exists), a model folder, or 'none'")
     ap.add_argument("--matcher", help="matcher folder (default: models/t2a_matcher)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--fid-repeats", type=int, default=10)
@@ -257,6 +280,8 @@ def main(argv=None) -> int:
 
         models = {"gan": Text2Action.load(args.gan), "baseline": Text2Action.load(args.baseline),
                   "nearest": NearestCaptions(ds.split("train"))}
+        if args.retrieval != "none" and (args.retrieval != "retrieval" or (models_dir() / "t2a_retrieval").is_dir()):
+            models = {"retrieval": Text2Action.load(args.retrieval), **models}
         results = {sp: evaluate_split(ds, sp, matcher, models, args.samples, args.seed, args.fid_repeats)
                    for sp in splits}
     except (DatasetError, ValueError, RuntimeError, ModelFileError) as exc:
@@ -276,11 +301,11 @@ def main(argv=None) -> int:
                   f"{args.samples} samples per caption)\n\n{markdown_table(r)}\n")
     md.append(LEGEND + "\n")
     first = results[splits[0]]
-    doc = {**{k: first[k] for k in ROWS}, "split": splits[0], "splits": results,
+    doc = {**{k: first[k] for k in ROWS if k in first}, "split": splits[0], "splits": results,
            "settings": {"samples": args.samples, "seed": args.seed, "fid_repeats": args.fid_repeats,
                         "candidates": 32, "diversity_pairs": 300, "matcher": _shown(matcher_path),
                         "matcher_val": matcher.meta.get("val_saved_checkpoint"),
-                        "gan": _shown(models["gan"].path), "baseline": _shown(models["baseline"].path),
+                        **{k: _shown(models[k].path) for k in ("retrieval", "gan", "baseline") if k in models},
                         "nearest": {"k": models["nearest"].k, "glove_weight": models["nearest"].glove_weight}}}
     (out / "metrics.json").write_text(json.dumps(doc, indent=1))
     text = "\n".join(md)

@@ -16,6 +16,10 @@ costs one matrix product with the cell's state instead of four:
   the matrices: exact, as scaling by 1/2 is; so one tanh covers all four gates;
 * the first frame uses the given x_0 with g_0 = 0.
 
+A retrieval-augmented G (``cfg.k_exemplars > 0``) adds, per sample and frame, the exemplars' terms
+to the gates (their poses enter x'_t linearly: through U_x' as x_{t-1}'s exemplar part, and through
+W_r), all computed before the loop in one product, and its exemplar pose to x_t.
+
 Samples of one sentence share its text states, so the encoder runs once per sentence and
 the decoder takes ``reps`` samples of each (keys U_a h_i and the per-sentence terms are
 computed once). The state is kept as (features, samples) columns, the faster layout for
@@ -60,12 +64,20 @@ class FastGenerator:
         self.va = sd["attention.v_a.weight"][0].astype(np.float32)
         self.y_init = np.concatenate([ba, half * (Gx @ (Xx @ x0 + bX) + bG)]).astype(np.float32)  # g_0 = 0
         self.Zg0 = (half[:, None] * (Gx @ Xz)).astype(np.float32)  # H_x' z_1 for the first frame
+        self.k = cfg.k_exemplars
+        if self.k:  # [r^1_{t-1}, r^1_t, mean_j r^j_t] -> the gates (x_{t-1}'s exemplar part, then W_r)
+            Wr = sd["W_r.weight"]
+            self.Ex_T = (half[:, None] * (Gx @ np.concatenate([Xx, Wr], axis=1))).T.astype(np.float32)
 
-    def __call__(self, h: np.ndarray, mask: np.ndarray, z: np.ndarray | None, reps: int = 1) -> np.ndarray:
+    def __call__(self, h: np.ndarray, mask: np.ndarray, z: np.ndarray | None, reps: int = 1,
+                 exemplars: np.ndarray | None = None) -> np.ndarray:
         """h (S, T_i, n) float32, mask (S, T_i) bool, z (S * reps, T_o, n_z) or None, ``reps``
         samples per sentence (sample k of sentence s is row s * reps + k, as repeat_interleave
-        orders them) -> x (S * reps, T_o, n_x)."""
-        if z is None and reps > 1:  # z = 0: the samples of a sentence are all the same
+        orders them), ``exemplars`` (S * reps, k, T_o, n_x) for a retrieval-augmented G
+        -> x (S * reps, T_o, n_x)."""
+        if (exemplars is not None) != bool(self.k):
+            raise ValueError(f"this G takes {self.k or 'no'} exemplars per sample")
+        if z is None and reps > 1 and exemplars is None:  # z = 0: the samples of a sentence are all the same
             return np.repeat(self(h, mask, None), reps, axis=0)
         cfg, n, nz = self.cfg, self.cfg.n, self.cfg.n_z
         S, Ti, T = h.shape[0], h.shape[1], cfg.T_o
@@ -88,6 +100,13 @@ class FastGenerator:
             A[:-1, n + nz:n + 2 * nz] = zt[1:]
             y[n:n + ng] += self.Zg0 @ zt[0]
         xs = np.empty((T, ny - n - ng, B), f32)
+        extra = base = None
+        if exemplars is not None:
+            r1 = exemplars[:, 0].astype(f32)  # (B, T, n_x)
+            phi = np.concatenate([np.concatenate([r1[:, :1], r1[:, :-1]], axis=1), r1,
+                                  exemplars.mean(1, dtype=f32)], axis=-1)  # (B, T, 3 n_x)
+            extra = np.ascontiguousarray((phi @ self.Ex_T).transpose(1, 2, 0))  # (T, 4n, B)
+            base = r1.transpose(1, 2, 0)  # (T, n_x, B)
         C = np.zeros((n, B), f32)
         act = np.empty((S, Ti, n, reps), f32)
         ar = np.empty((S, ng + ny, reps), f32)
@@ -107,6 +126,8 @@ class FastGenerator:
             alpha /= alpha.sum(axis=1, keepdims=True)  # Eq. 9
             np.matmul(Rh, alpha, out=ar)  # Eq. 10, through U_x' and U_g
             gates3 += ar[:, :ng]  # Eqs. 11-14, halved for o', f', i'
+            if extra is not None:
+                gates += extra[t]
             np.tanh(gates, out=gates)
             gates[:3 * n] += one  # 2 o', 2 f', 2 i'
             cand *= i
@@ -118,6 +139,8 @@ class FastGenerator:
             np.matmul(self.W, At, out=y)  # Eq. 16, then from g_t: query, gates, x_t
             yy3 += ar[:, ng:]
             xs[t] = y[n + ng:]  # Eq. 17
+            if base is not None:
+                xs[t] += base[t]
         return np.ascontiguousarray(xs.transpose(2, 0, 1))
 
 

@@ -7,6 +7,8 @@ Raw actions:
   drawn under different z (flattened 32x24 actions), averaged over sentences.
 * :func:`within_group_distance`: the same figure for real clips sharing one caption
   group -- the yardstick for diversity (:data:`REAL_WITHIN_GROUP_DISTANCE` on the authors' data).
+* :func:`sentence_spread`: each sentence's samples' mean pairwise distance (the same figure per sentence);
+  :func:`novelty`: RMS distance of an action to its nearest training clip (0: a copy).
 * :func:`motion_energy`: mean frame-to-frame change of the bone vectors; :func:`asymmetry`,
   :func:`hand_to_head`, :func:`hand_raise`.
 
@@ -68,6 +70,33 @@ def within_group_distance(clips) -> float:
     if not cnt:
         raise ValueError("no caption group has two clips")
     return tot / cnt
+
+
+def sentence_spread(samples: np.ndarray) -> np.ndarray:
+    """samples (S, K, T, 24) -> (S,) mean pairwise distance of each sentence's K samples (the per-sentence
+    spread; compare with :func:`within_group_distance` of real clips)."""
+    samples = np.asarray(samples, dtype=np.float64)
+    if samples.ndim != 4 or samples.shape[1] < 2:
+        raise ValueError(f"need (sentences, >=2 samples, T, 24), got {samples.shape}")
+    flat = samples.reshape(samples.shape[0], samples.shape[1], -1)
+    return np.array([tot / cnt for tot, cnt in map(mean_pairwise, flat)])
+
+
+def novelty(actions: np.ndarray, training: np.ndarray, chunk: int = 2048) -> np.ndarray:
+    """(N,) RMS distance (per value of the 32 x 24 action) of each of ``actions`` (N, T, 24) to its nearest
+    training clip of ``training`` (M, T, 24): 0 for a copy of a training clip. What stops a model from
+    returning its exemplar unchanged; real held-out clips give the scale."""
+    a = np.asarray(actions, np.float64).reshape(len(actions), -1)
+    b = np.asarray(training, np.float64).reshape(len(training), -1)
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"actions {np.shape(actions)} and training clips {np.shape(training)} differ in shape")
+    bb = (b ** 2).sum(1)
+    out = np.empty(len(a))
+    for i in range(0, len(a), chunk):
+        x = a[i:i + chunk]
+        d2 = (x ** 2).sum(1)[:, None] + bb[None, :] - 2 * x @ b.T
+        out[i:i + chunk] = np.sqrt(np.maximum(d2.min(1), 0.0) / a.shape[1])
+    return out
 
 
 def motion_energy(actions: np.ndarray) -> float:

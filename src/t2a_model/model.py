@@ -32,6 +32,8 @@ class T2AConfig:
     T_o: int = NUM_FRAMES  #: output frames (3.2 s at 10 fps)
     max_words: int = 40  #: longest accepted sentence, in tokens
     z_rho: float = 0.0  #: frame-to-frame correlation of z_t (0: the paper's i.i.d. draw; see sample_z)
+    #: retrieved exemplar clips per sample (0: the paper's G; see :class:`Generator` and t2a_model.retrieval)
+    k_exemplars: int = 0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -119,9 +121,12 @@ class GeneratorCell(nn.Module):
         self.gates = nn.Linear(n_x_proj + n, 4 * n)  # o', f', i', C~ (Eqs. 12-15)
         self.out = nn.Linear(n + n_c + n_z, n)  # [W_g U_g H_s], b_g (Eq. 16)
 
-    def forward(self, x_prev, c, z, g_prev, C_prev):
+    def forward(self, x_prev, c, z, g_prev, C_prev, extra=None):
+        """``extra`` (B, n_x_proj), if given, is added to x'_t (the exemplar term of the retrieval-augmented G)."""
         xz = (x_prev, c) if z is None else (x_prev, c, z)
         x_p = self.x_proj(torch.cat(xz, dim=-1))
+        if extra is not None:
+            x_p = x_p + extra
         o, f, i, cand = self.gates(torch.cat((x_p, g_prev), dim=-1)).chunk(4, dim=-1)
         C = torch.sigmoid(f) * C_prev + torch.sigmoid(i) * torch.tanh(cand)
         oc = torch.sigmoid(o) * C
@@ -133,6 +138,15 @@ class Generator(nn.Module):
     """G: attention decoder producing x_1..x_To from x_0, the text states and z (Eqs. 8-17).
 
     In stage 1 the same module is the autoencoder's text-to-action decoder, fed z = 0.
+
+    Retrieval-augmented (``cfg.k_exemplars = k > 0``; our addition, see models/MODEL_CARD.md): each
+    sample also gets k real training clips of similar sentences (``exemplars`` (B, k, T_o, n_x), from
+    :mod:`t2a_model.retrieval`), and G edits the first of them instead of drawing a motion from nothing:
+
+    x'_t gains R [r^1_t ; mean_j r^j_t] (R: ``W_r``, zero at the start), the exemplars' poses at frame t;
+    x_t = r^1_t + W_x g_t + b_x (Eq. 17 as a residual on the exemplar), with x_0 = r^1_1, the exemplar's
+    first pose. With W_x and W_r zero, G returns its exemplar unchanged: training starts from the lookup's
+    realism and learns how to vary it for the sentence and z.
 
     Sampling on a CPU does not run this module: :class:`t2a_model.sample.Text2Action` runs its NumPy
     twin, :class:`t2a_model.fastgen.FastGenerator` (and :class:`~t2a_model.fastgen.FastEncoder` for E),
@@ -148,21 +162,45 @@ class Generator(nn.Module):
         self.cell = GeneratorCell(cfg.n_x, cfg.n, cfg.n_z, cfg.n_x_proj, cfg.n)
         self.W_x = nn.Linear(cfg.n, cfg.n_x)  # Eq. 17: x_t = W_x g_t + b_x
         self.register_buffer("x0", torch.zeros(cfg.n_x))  # the paper's x_0: mean first pose
+        if cfg.k_exemplars:
+            self.W_r = nn.Linear(2 * cfg.n_x, cfg.n_x_proj, bias=False)  # exemplar poses -> x'_t
+            nn.init.zeros_(self.W_r.weight)
 
-    def forward(self, h: torch.Tensor, mask: torch.Tensor, z: torch.Tensor | None = None) -> torch.Tensor:
-        """h (B, T_i, n), mask (B, T_i), z (B, T_o, n_z) or None for zeros -> x (B, T_o, n_x)."""
-        B, n = h.shape[0], self.cfg.n
+    def make_residual(self) -> None:
+        """Turn a decoder's output layer into the exemplar edit: W_x, b_x and x_0 zero (G then returns
+        its exemplar unchanged); used when a retrieval-augmented G starts from stage 1's decoder."""
+        if not self.cfg.k_exemplars:
+            raise ValueError("only a retrieval-augmented G (k_exemplars > 0) edits exemplars")
+        with torch.no_grad():
+            self.W_x.weight.zero_()
+            self.W_x.bias.zero_()
+            self.x0.zero_()
+
+    def forward(self, h: torch.Tensor, mask: torch.Tensor, z: torch.Tensor | None = None,
+                exemplars: torch.Tensor | None = None) -> torch.Tensor:
+        """h (B, T_i, n), mask (B, T_i), z (B, T_o, n_z) or None for zeros, exemplars (B, k, T_o, n_x) for a
+        retrieval-augmented G (else None) -> x (B, T_o, n_x)."""
+        B, n, T = h.shape[0], self.cfg.n, self.cfg.T_o
         if z is None:
-            z = h.new_zeros(B, self.cfg.T_o, self.cfg.n_z)
+            z = h.new_zeros(B, T, self.cfg.n_z)
+        if (exemplars is not None) != bool(self.cfg.k_exemplars):
+            raise ValueError(f"this G takes {self.cfg.k_exemplars or 'no'} exemplars per sample, got "
+                             f"{'none' if exemplars is None else tuple(exemplars.shape)}")
         Uh = self.attention.keys(h)
         g = h.new_zeros(B, n)
         C = h.new_zeros(B, n)
-        x = self.x0.expand(B, -1)
+        if exemplars is None:
+            base, extra = None, None
+            x = self.x0.expand(B, -1)
+        else:
+            base = exemplars[:, 0]  # (B, T, n_x): the exemplar G edits
+            extra = self.W_r(torch.cat((base, exemplars.mean(1)), dim=-1))  # (B, T, n_x_proj)
+            x = base[:, 0] + self.x0
         out = []
-        for t in range(self.cfg.T_o):
+        for t in range(T):
             c, _ = self.attention(g, h, Uh, mask)
-            g, C = self.cell(x, c, z[:, t], g, C)
-            x = self.W_x(g)
+            g, C = self.cell(x, c, z[:, t], g, C, None if extra is None else extra[:, t])
+            x = self.W_x(g) if base is None else base[:, t] + self.W_x(g)
             out.append(x)
         return torch.stack(out, dim=1)
 

@@ -28,7 +28,7 @@ from .pose import normalize_pose
 #: size measured (1 thread, generate() median, machine shared): 1 sample 2.9 ms against 7.0 ms, 16 samples of
 #: one sentence 8.1 against 20.3 ms, 5 sentences x 8 samples 26.5 against 44.5 ms, 1024 samples 0.39 against 0.88 s.
 FAST_MAX_BATCH = 1024
-MODEL_NAMES = {"gan": "t2a_gan", "baseline": "t2a_baseline"}
+MODEL_NAMES = {"gan": "t2a_gan", "baseline": "t2a_baseline", "retrieval": "t2a_retrieval"}
 NEAREST = "nearest"  #: the caption lookup of t2a_model.nearest (reads the training split from $T2A_DATA)
 
 
@@ -53,6 +53,17 @@ class Text2Action:
         self.cfg, self.E, self.G, self.embedding, self.meta = load_model_dir(self.path, self.device)
         self.kind = self.meta.get("kind", "gan")
         self._fast = (FastEncoder(self.E), FastGenerator(self.G)) if self.device.type == "cpu" else None
+        #: the retrieval-augmented G's exemplars: the training split of $T2A_DATA (t2a_model.retrieval)
+        self.bank = None
+        if self.cfg.k_exemplars:
+            from .data import DatasetError
+            from .retrieval import ExemplarBank
+
+            try:
+                self.bank = ExemplarBank.from_dataset(split_seed=int(self.meta.get("provenance", {}).get("split_seed", 0)))
+            except DatasetError as exc:
+                raise ValueError(f"the retrieval-augmented model {self.path} edits training clips of similar "
+                                 f"sentences, read from the dataset ($T2A_DATA): {exc}") from None
 
     @classmethod
     def load(cls, path: str | os.PathLike | None = None, device: str = "cpu") -> "Text2Action":
@@ -85,13 +96,18 @@ class Text2Action:
         else:
             gen = None if seed is None else torch.Generator().manual_seed(int(seed))
             z = sample_z(len(sentences) * num_samples, self.cfg, gen)
+        ex = None
+        if self.bank is not None:  # exemplars drawn after z, from their own stream of the seed
+            rng = np.random.default_rng(None if seed is None else (int(seed), 1))
+            ex = np.concatenate([self.bank.exemplars(s, num_samples, self.cfg.k_exemplars, rng) for s in sentences])
         if self._fast is not None and len(sentences) * num_samples <= FAST_MAX_BATCH:
             fast_E, fast_G = self._fast  # the encoder once per sentence, its states shared by the samples
-            x = fast_G(fast_E(e), mask, None if z is None else z.numpy(), reps=num_samples)
+            x = fast_G(fast_E(e), mask, None if z is None else z.numpy(), reps=num_samples, exemplars=ex)
         else:
             e_t = torch.from_numpy(e).to(self.device).repeat_interleave(num_samples, 0)
             m_t = torch.from_numpy(mask).to(self.device).repeat_interleave(num_samples, 0)
-            x = self.G(self.E(e_t), m_t, None if z is None else z.to(self.device)).float().cpu().numpy()
+            x = self.G(self.E(e_t), m_t, None if z is None else z.to(self.device),
+                       None if ex is None else torch.from_numpy(ex).to(self.device)).float().cpu().numpy()
         actions = normalize_pose(x).astype(np.float32)
         actions = actions.reshape(len(sentences), num_samples, self.cfg.T_o, self.cfg.n_x)
         return Generation(actions[0] if single else actions, [t for _, t, _ in encoded], [o for _, _, o in encoded])

@@ -1,0 +1,102 @@
+"""Retrieval for the retrieval-augmented G: real training clips of the training captions most like a sentence.
+
+The similarity is the caption lookup's (:class:`t2a_model.nearest.NearestCaptions`: TF-IDF cosine plus
+the cosine of IDF-weighted GloVe means). For a sentence, :meth:`ExemplarBank.candidates` walks down the
+captions by similarity and collects their clips, ``candidates`` of them; each sample then gets ``k`` of
+those (:meth:`ExemplarBank.draw`): the first, which G edits, differs between the samples of a sentence
+while there are candidates left, as the lookup's draws do.
+
+Training must practise what sampling meets: a held-out sentence comes from a caption group that is not
+in the training split, so a training sentence never retrieves clips of a caption group it describes
+(``exclude_groups``); otherwise G would learn to copy the clip it is asked to reproduce.
+
+The bank is the training split of the authors' dataset, read from ``$T2A_DATA`` like the lookup's: the
+clips are the authors' data, which this repository does not ship.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from .nearest import NearestCaptions
+
+CANDIDATES = 10  #: clips of the most similar captions a sample's exemplars are drawn from
+
+
+class ExemplarBank:
+    """The training clips and the caption similarity that retrieves them (see the module docstring)."""
+
+    def __init__(self, clips, candidates: int = CANDIDATES):
+        if not (isinstance(candidates, int) and candidates >= 1):
+            raise ValueError(f"candidates must be a positive integer, got {candidates!r}")
+        self.lookup = NearestCaptions(clips, k=candidates)
+        self.n_candidates = candidates
+        self.actions = self.lookup.actions  # (N, T, 24) float32
+        self.groups = np.array([c.group for c in clips])
+        # the caption groups each caption describes (a caption can occur in more than one)
+        self._groups_of = [set(self.groups[c].tolist()) for c in self.lookup.clips_of]
+        self._caption_index = {s: i for i, s in enumerate(self.lookup.sentences)}
+
+    @classmethod
+    def from_dataset(cls, data=None, split_seed: int = 0, **kw) -> "ExemplarBank":
+        """The training split of the dataset at ``data`` (default ``$T2A_DATA``), split with ``split_seed``."""
+        from .data import load_dataset
+
+        return cls(load_dataset(data, seed=split_seed).split("train"), **kw)
+
+    def groups_described(self, sentence: str) -> set[int]:
+        """The caption groups of the bank whose captions include ``sentence`` exactly (empty for a new one)."""
+        i = self._caption_index.get(sentence)
+        return set() if i is None else set(self._groups_of[i])
+
+    def candidates(self, sentence: str, exclude_groups: Iterable[int] = ()) -> np.ndarray:
+        """Clip indices (``candidates`` of them, best first) of the captions most similar to ``sentence``,
+        leaving out the clips of ``exclude_groups``."""
+        skip = set(exclude_groups)
+        order = np.argsort(-self.lookup.similarity(sentence), kind="stable")
+        out: list[int] = []
+        seen: set[int] = set()
+        for si in order:
+            for c in self.lookup.clips_of[si]:
+                if c not in seen and self.groups[c] not in skip:
+                    seen.add(c)
+                    out.append(c)
+            if len(out) >= self.n_candidates:
+                break
+        if not out:
+            raise ValueError(f"no clip left to retrieve for {sentence!r} outside caption groups {sorted(skip)}")
+        return np.array(out[:self.n_candidates])
+
+    def training_candidates(self, sentences: Sequence[str]) -> np.ndarray:
+        """(len(sentences), candidates) for sentences of the bank's own captions, each without the caption
+        groups it describes (padded by repeating the last candidate where fewer are left)."""
+        rows = []
+        for s in sentences:
+            c = self.candidates(s, self.groups_described(s))
+            rows.append(np.pad(c, (0, self.n_candidates - len(c)), mode="edge"))
+        return np.stack(rows)
+
+    @staticmethod
+    def draw(candidates: np.ndarray, num_samples: int, k: int, rng: np.random.Generator) -> np.ndarray:
+        """(num_samples, k) indices into the bank from one sentence's ``candidates`` (R,): sample j's first
+        exemplar is the j-th of a random order of the candidates (so a sentence's samples start from
+        distinct clips while there are enough), its other k - 1 random distinct others."""
+        R = len(candidates)
+        if R < 1 or k < 1:
+            raise ValueError(f"need at least one candidate and k >= 1, got {R} and {k}")
+        order = rng.permutation(R)
+        first = order[np.arange(num_samples) % R]
+        out = np.empty((num_samples, k), np.int64)
+        for j in range(num_samples):
+            rest = np.delete(np.arange(R), first[j])
+            extra = rng.choice(rest, size=k - 1, replace=len(rest) < k - 1) if k > 1 and len(rest) else \
+                np.full(k - 1, first[j])
+            out[j] = np.concatenate([[first[j]], extra])
+        return candidates[out]
+
+    def exemplars(self, sentence: str, num_samples: int, k: int, rng: np.random.Generator,
+                  exclude_groups: Iterable[int] = ()) -> np.ndarray:
+        """(num_samples, k, T, 24) float32 exemplar clips for ``num_samples`` samples of a sentence."""
+        return self.actions[self.draw(self.candidates(sentence, exclude_groups), num_samples, k, rng)]
