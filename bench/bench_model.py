@@ -106,23 +106,33 @@ def train_bench(args, ae, D, opt, opt_g, opt_d):
 
 
 def generation_bench(args):
+    """Latency of the shipped GAN and, when it is there (with $T2A_DATA for its exemplars), of the
+    retrieval-augmented model, retrieval included, interleaved run by run so that noise hits both alike."""
     from t2a_model import Text2Action
 
-    try:
-        model = Text2Action.load()
-    except Exception as exc:  # no shipped model: say so, skip the latency part
-        print(f"generation latency: skipped ({exc})")
+    models = {}
+    for name in ("gan", "retrieval"):
+        try:
+            models[name] = Text2Action.load(name)
+        except Exception as exc:  # not shipped, or no dataset for the exemplars: say so, skip it
+            print(f"generation latency of {name!r}: skipped ({exc})")
+    if not models:
         return
     s = "a woman drinks a coffee"
     for n in (1, 16):
-        model.generate(s, n, seed=0)
-        ts = []
+        ts = {k: [] for k in models}
+        for m in models.values():
+            m.generate(s, n, seed=0)
         for i in range(args.latency_runs):
-            t = time.perf_counter()
-            model.generate(s, n, seed=i)
-            ts.append((time.perf_counter() - t) * 1000)
-        print(f"generation, {n:2d} sample(s) of one sentence: p50 {np.percentile(ts, 50):.2f} ms, p95 {np.percentile(ts, 95):.2f} ms"
-              f" ({model.kind} model, {args.latency_runs} runs)")
+            for k, m in models.items():
+                t = time.perf_counter()
+                m.generate(s, n, seed=i)
+                ts[k].append((time.perf_counter() - t) * 1000)
+        p50 = {k: np.percentile(v, 50) for k, v in ts.items()}
+        for k, v in ts.items():
+            ratio = f", {p50[k] / p50['gan']:.2f} x the GAN's" if k != "gan" and "gan" in p50 else ""
+            print(f"generation, {n:2d} sample(s) of one sentence: p50 {p50[k]:.2f} ms, p95 {np.percentile(v, 95):.2f} ms"
+                  f" ({models[k].kind} model, {args.latency_runs} runs{ratio})")
 
 
 if __name__ == "__main__":

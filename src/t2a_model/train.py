@@ -53,19 +53,19 @@ log = logging.getLogger("t2a_model.train")
 SCHEDULES = {
     "paper": dict(epochs1=250, epochs2=400, batch=32, lr1=5e-5, lr_d=2e-6, lr_g=2e-6, pairs="all", beta1_2=0.9,
                   amp="fp32", z_rho=0.0, cls=0.0, rec=0.0, adv=1.0, k=1, rec_mode="best", match=0.0, match_g=0.0, ema=0.0,
-                  fm=0.0, lr_e=0.0, spread=0.0, k_exemplars=0, novelty=0.0, novelty_min=0.1),
+                  fm=0.0, lr_e=0.0, spread=0.0, k_exemplars=0, novelty=0.0, novelty_min=0.1, novelty_max=float("inf")),
     # ~1/100 of the paper's optimiser steps, so larger learning rates; D faster than G (two time-scale updates).
     "cpu": dict(epochs1=30, epochs2=130, batch=64, lr1=1e-3, lr_d=1e-3, lr_g=1e-3, pairs="clip", beta1_2=0.5,
                 amp="auto", z_rho=0.9, cls=0.0, rec=0.1, adv=1.0, k=4, rec_mode="best", match=1.0, match_g=1.0, ema=0.0, fm=0.0, lr_e=0.0,
-                spread=0.0, k_exemplars=0, novelty=0.0, novelty_min=0.1,
+                spread=0.0, k_exemplars=0, novelty=0.0, novelty_min=0.1, novelty_max=float("inf"),
                 # from stage-2 epoch 40 on: a stronger pull to the data, a weaker matching term and a slower G
                 # (with the first settings alone motion energy overshot the data's: 1.3 x at epoch 35, 2.2 x at 40)
                 settle=(dict(start=40, rec=0.5, match_g=0.5, lr_g=3e-4), dict(start=100, lr_g=1e-4))),
 }
 #: the retrieval-augmented G (t2a_model.retrieval, models/MODEL_CARD.md): the cpu schedule's stage 1, then a G that
 #: edits k retrieved exemplar clips, from stage 1's decoder with its edit layers zero (it starts as the lookup)
-SCHEDULES["retrieval"] = dict(SCHEDULES["cpu"], epochs2=30, k_exemplars=3, lr_g=3e-4, rec=0.1, novelty=1.0,
-                              novelty_min=0.1, settle=())
+SCHEDULES["retrieval"] = dict(SCHEDULES["cpu"], epochs2=20, k_exemplars=3, lr_g=3e-4, rec=0.0, match_g=0.3,
+                              novelty=1.0, novelty_min=0.09, novelty_max=0.13, settle=())
 CSV_FIELDS = ["stage", "epoch", "wall_s", "loss", "loss_x", "loss_e", "val_loss", "val_loss_x", "val_loss_e",
               "d_loss", "g_loss", "rec_loss", "d_real", "d_fake", "d_wrong", "match_g", "match_d", "val_d_loss", "val_g_loss",
               "val_diversity", "val_energy_ratio", "val_fid", "val_top3", "val_multimodality", "val_spread", "val_novelty",
@@ -357,12 +357,14 @@ def posture_spread_loss(fk: torch.Tensor, group_actions: torch.Tensor, valid: to
     return (((pf - sr.detach()) ** 2).sum(-1) * keep).sum() / keep.sum().clamp_min(1)
 
 
-def novelty_loss(fake: torch.Tensor, base: torch.Tensor, minimum: float) -> torch.Tensor:
-    """How far each sample's edit of its exemplar falls short of ``minimum`` (RMS per pose value):
-    mean of relu(minimum - rms(fake - base)). A retrieval-augmented G must not return its exemplar
-    unchanged (the lookup's novelty is 0; real held-out clips are 0.16 from their nearest training clip)."""
+def novelty_loss(fake: torch.Tensor, base: torch.Tensor, minimum: float, maximum: float = float("inf")) -> torch.Tensor:
+    """How far each sample's edit of its exemplar (RMS per pose value) falls outside [minimum, maximum]:
+    mean of relu(minimum - rms) + relu(rms - maximum). A retrieval-augmented G must not return its exemplar
+    unchanged (the lookup's novelty is 0; real held-out clips are 0.16 from their nearest training clip), and
+    an edit past ``maximum`` leaves the real motion it starts from (a first run without it drifted to larger
+    edits and lost realism: models/MODEL_CARD.md)."""
     rms = ((fake - base) ** 2).mean((1, 2)).clamp_min(1e-12).sqrt()
-    return F.relu(minimum - rms).mean()
+    return (F.relu(minimum - rms) + F.relu(rms - maximum)).mean()
 
 
 def stage2_step(E, G, D, opt_d, opt_g, corpus: Corpus, b: np.ndarray, sched: dict, amp, rng, opt_e=None) -> np.ndarray:
@@ -448,7 +450,7 @@ def stage2_step(E, G, D, opt_d, opt_g, corpus: Corpus, b: np.ndarray, sched: dic
         loss = loss + sched["spread"] * posture_spread_loss(fk, corpus.actions[mem.clamp_min(0)], mem >= 0)
     lnov = torch.zeros(())
     if ex is not None and sched.get("novelty", 0.0):  # an edit smaller than novelty_min returns the exemplar
-        lnov = novelty_loss(fake.float(), ex[:, 0], sched["novelty_min"])
+        lnov = novelty_loss(fake.float(), ex[:, 0], sched["novelty_min"], sched.get("novelty_max", float("inf")))
         loss = loss + sched["novelty"] * lnov
     opt_g.zero_grad(set_to_none=True)
     if opt_e is not None:
