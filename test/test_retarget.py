@@ -477,6 +477,25 @@ def test_time_scalings_respect_the_limits(rt, method):
         Retargeter(robot=rt.robot, config=RetargetConfig(time_scaling="fast"))
 
 
+def test_speed_limits_stretch_the_time_and_leave_the_path_alone(rt):
+    """velocity_safety and acceleration_limit change how fast the robot moves, not what it does: the
+    shipped GAN's "a man is waving his hand" (seed 0) retargeted under stricter limits gives the same
+    joint positions at every point, only later (a smoothing weighed by the limits in use once made a
+    stricter limit move the arms less, and faster: 3.82 rad of joint path at 0.9, 1.77 at 0.1)."""
+    from t2a_model import Text2Action
+
+    action = Text2Action.load().generate("a man is waving his hand", 1, seed=0)[0]
+    ref = rt.retarget(action)
+    for vs, acc in ((0.3, 4.0), (0.1, 4.0), (0.9, 1.0)):
+        tr = Retargeter(robot=rt.robot, config=RetargetConfig(velocity_safety=vs, acceleration_limit=acc)).retarget(action)
+        np.testing.assert_allclose(tr.positions, ref.positions, atol=1e-6, err_msg=f"velocity_safety {vs}, {acc} rad/s^2")
+        assert tr.times[-1] >= ref.times[-1] * (1 - 1e-9), (vs, acc, tr.times[-1], ref.times[-1])
+        vp, ap = segment_peaks(tr.positions, tr.velocities, np.diff(tr.times))
+        assert vp.max(0).max() > 0 and np.all(ap <= acc * (1 + 1e-6))
+    slow = Retargeter(robot=rt.robot, config=RetargetConfig(velocity_safety=0.1)).retarget(action)
+    assert slow.times[-1] > 1.5 * ref.times[-1], "a velocity limit a ninth of the default did not slow the motion"
+
+
 def test_acceleration_limit_is_within_the_effort_limits(rt):
     """The source of the default acceleration limit (RetargetConfig.acceleration_limit):
     with gravity compensated, any accelerations within it, at any velocities within

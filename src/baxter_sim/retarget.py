@@ -90,10 +90,16 @@ def check_limits(velocity_safety, acceleration_limit) -> tuple[float, np.ndarray
     return vs, np.array(acc)
 
 
+#: the default limits (RetargetConfig); the whole-clip smoothing weighs joint velocities and accelerations by these,
+#: whatever limits the timing uses, so that a stricter limit stretches the time and leaves the path alone
+DEFAULT_VELOCITY_SAFETY = 0.9
+DEFAULT_ACCELERATION = 4.0  #: rad/s^2
+
+
 @dataclass
 class RetargetConfig:
     frame_dt: float = NOMINAL_FRAME_DT  #: s between pose frames at nominal speed
-    velocity_safety: float = 0.9  #: fraction of the URDF velocity limit used
+    velocity_safety: float = DEFAULT_VELOCITY_SAFETY  #: fraction of the URDF velocity limit used
     #: rad/s^2, one value or one per arm joint. Source: Rethink publishes no joint
     #: acceleration limit for Baxter (the SDK wiki's Hardware Specifications give ranges,
     #: speeds and peak torques; the URDF has none); the only Rethink file with one,
@@ -105,7 +111,7 @@ class RetargetConfig:
     #: (50 N m shoulder/elbow, 15 N m wrist) at every configuration, at up to 0.9 x the
     #: velocity limits; measured worst case 4.8 rad/s^2 (3,000 random configurations), and
     #: 7.7 rad/s^2 at rest.
-    acceleration_limit: float | Sequence[float] = 4.0
+    acceleration_limit: float | Sequence[float] = DEFAULT_ACCELERATION
     collision_margin: float = DEFAULT_MARGIN  #: m, what counts as a collision
     repair_margin: float = 2 * DEFAULT_MARGIN  #: m, clearance a repaired frame gets
     repair_bisections: int = 5  #: steps of the collision repair line search
@@ -296,8 +302,9 @@ class Retargeter:
             q[k] = seed = self.ik.solve(b, seed)
         smooth = cfg.acceleration_cost > 0 or cfg.velocity_cost > 0
         if smooth:
-            wa = cfg.acceleration_cost / (self.max_acceleration * cfg.frame_dt**2) ** 2
-            wv = cfg.velocity_cost / (self.max_velocity * cfg.frame_dt) ** 2
+            # by the default limits, not the ones in use: those scale time only
+            wa = np.full(len(self.joint_names), cfg.acceleration_cost / (DEFAULT_ACCELERATION * cfg.frame_dt**2) ** 2)
+            wv = cfg.velocity_cost / (self._urdf_velocity * DEFAULT_VELOCITY_SAFETY * cfg.frame_dt) ** 2
             raw, q = q, self.ik.smooth_path(q, wa, wv)
         bends = {}
         q, repaired, pairs, near = self._repair_frames(q, bones, bends=bends)
