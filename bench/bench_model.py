@@ -1,14 +1,15 @@
 """Benchmark of the Text2Action model on this CPU: training throughput and generation latency.
 
-    python bench/bench_model.py [--repeats 5] [--threads 1] [--generation-only]
+    python bench/bench_model.py [--repeats 5] [--threads 1] [--generation-only] [--retrieval FOLDER]
 
 Training samples/s, stage 1 (autoencoder on L_a) and stage 2 (one D step + one G step),
 for the plain eager fp32 loop at the paper's batch 32 against the CPU schedule's loop
 (batch 64, in the precision ``--amp auto`` picks on this CPU: bfloat16 autocast where
 ``t2a_model.precision`` finds that it works, else fp32), side by side in one run: median over
-repeats, and the ratio. Then generation latency of the shipped GAN: one sample of one sentence, and 16
-samples of one sentence (p50 and p95). Random weights and inputs of the real sizes are
-used for training (speed does not depend on the data); generation uses models/t2a_gan.
+repeats, and the ratio. Then generation latency of the shipped GAN and (with ``$T2A_DATA`` for its
+exemplars) the retrieval-augmented model, retrieval included, interleaved: one sample of one sentence, and
+16 samples of one sentence (p50 and p95, and the ratio to the GAN's). Random weights and inputs of the real
+sizes are used for training (speed does not depend on the data); generation uses models/t2a_gan.
 """
 
 from __future__ import annotations
@@ -77,6 +78,7 @@ def main():
     ap.add_argument("--words", type=int, default=10, help="sentence length in the training benchmark (mean is ~9)")
     ap.add_argument("--latency-runs", type=int, default=200)
     ap.add_argument("--generation-only", action="store_true", help="skip the training part")
+    ap.add_argument("--retrieval", default="retrieval", help="the retrieval-augmented model: 'retrieval' (models/) or a folder")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -111,9 +113,9 @@ def generation_bench(args):
     from t2a_model import Text2Action
 
     models = {}
-    for name in ("gan", "retrieval"):
+    for name, path in (("gan", "gan"), ("retrieval", args.retrieval)):
         try:
-            models[name] = Text2Action.load(name)
+            models[name] = Text2Action.load(path)
         except Exception as exc:  # not shipped, or no dataset for the exemplars: say so, skip it
             print(f"generation latency of {name!r}: skipped ({exc})")
     if not models:

@@ -11,6 +11,7 @@ below 0.4 x; the dataset-wide figure is the yardstick because these sentences ar
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 
@@ -34,17 +35,18 @@ def main() -> None:
     real = metrics.within_group_distance(ds.clips)
     train = np.stack([c.action for c in ds.split("train")])
     print(f"real within-group distance (all clips): {real:.2f}; {args.samples} samples per sentence, seed {args.seed}")
-    print(f"{'model':10s} " + " ".join(f"{s.split()[2][:8]:>9s}" for s in FIGURE) + "   min   novelty")
+    labels = [next(w for w in s.split()[2:] if w not in ("is", "a", "the"))[:8] for s in FIGURE]
+    print(f"{'model':10s} " + " ".join(f"{w:>9s}" for w in labels) + "   min   novelty")
     for name in args.models:
         try:
-            model = Text2Action.load(name)
+            model = Text2Action.load(name, data=args.data)
         except Exception as exc:
             print(f"{name:10s} skipped ({exc})")
             continue
         acts = model.generate(FIGURE, args.samples, seed=args.seed)  # (6, K, 32, 24)
         ratio = metrics.sentence_spread(acts) / real
         nov = metrics.novelty(acts.reshape(-1, *acts.shape[2:]), train).mean()
-        print(f"{name:10s} " + " ".join(f"{r:9.2f}" for r in ratio) + f"  {ratio.min():.2f}   {nov:.3f}")
+        print(f"{Path(name).name[:10]:10s} " + " ".join(f"{r:9.2f}" for r in ratio) + f"  {ratio.min():.2f}   {nov:.3f}")
 
 
 if __name__ == "__main__":

@@ -252,7 +252,7 @@ def test_evaluate_cli_writes_all_metrics(eval_fixture):
     keys = ("fid", "r_precision_top1", "r_precision_top2", "r_precision_top3", "matching_distance", "diversity",
             "multimodality", "motion_energy", "asymmetry", "spread", "spread_ratio", "novelty", "novelty_ratio")
     for split in ("test", "val"):
-        for row in ("gan", "baseline", "real", "random"):
+        for row in ("retrieval", "gan", "baseline", "real", "random"):  # retrieval: the shipped model on this data
             d = r["splits"][split][row]
             assert all(np.isfinite(d[k]) for k in keys), (split, row, d)
             assert 0 <= d["r_precision_top1"] <= d["r_precision_top2"] <= d["r_precision_top3"] <= 1
@@ -261,6 +261,7 @@ def test_evaluate_cli_writes_all_metrics(eval_fixture):
     assert r["baseline"]["multimodality"] < 1e-6  # the baseline ignores z: one motion per caption
     assert r["baseline"]["spread"] < 1e-6 and r["gan"]["spread"] > 1e-3
     assert r["random"]["novelty"] < 1e-6 and r["real"]["novelty"] > 0  # random rows are training clips
+    assert r["retrieval"]["novelty"] > 0 and r["retrieval"]["spread"] > 0
     assert r["gan"]["multimodality"] > 1e-3
     assert "| gan |" in (out / "metrics.md").read_text() and "| gan |" in res.stdout
     assert (out / "metrics_test.png").stat().st_size > 5000 and (out / "metrics_val.png").stat().st_size > 5000

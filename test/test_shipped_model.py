@@ -32,7 +32,7 @@ def baseline():
 
 def test_models_are_small_and_pickle_free():
     total = 0
-    for name in ("t2a_gan", "t2a_baseline"):
+    for name in ("t2a_gan", "t2a_baseline", "t2a_retrieval"):
         d = MODELS / name
         assert sorted(p.name for p in d.iterdir()) == ["config.json", "model.safetensors"]
         json.loads((d / "config.json").read_text())
@@ -109,3 +109,25 @@ def test_gan_samples_change_with_the_sentence_more_than_with_z(gan):
         m = flat[rng.permutation(96)].reshape(6, 16, -1).mean(1)
         null.append(np.mean([np.linalg.norm(m[i] - m[j]) for i in range(6) for j in range(i + 1, 6)]))
     assert between > 2.0 * np.max(null), (between, max(null))
+
+
+def test_retrieval_model_edits_real_clips_of_similar_sentences(real_data, monkeypatch):
+    """The retrieval-augmented GAN reads its exemplars from the dataset: without it, a clear error; with it,
+    samples of one sentence start from distinct training clips and are none of them (novelty), and they
+    differ from one another about as much as a caption group's real clips."""
+    from t2a_model import Text2Action
+    from t2a_model.data import load_dataset
+
+    monkeypatch.delenv("T2A_DATA", raising=False)
+    with pytest.raises(ValueError, match="read from the dataset"):
+        Text2Action.load("retrieval")
+    model = Text2Action.load("retrieval", data=real_data)
+    assert model.kind == "retrieval" and model.cfg.k_exemplars == 3
+    acts = model.generate("a woman drinks a coffee", num_samples=8, seed=0)
+    assert acts.shape == (8, 32, 24) and np.all(np.isfinite(acts))
+    np.testing.assert_array_equal(acts, model.generate("a woman drinks a coffee", num_samples=8, seed=0))
+    train = np.stack([c.action for c in load_dataset(real_data).split("train")])
+    nov = metrics.novelty(acts, train)
+    assert nov.min() > 0.03, f"a sample is (nearly) a training clip: novelty {nov.round(3)}"
+    spread = metrics.sentence_spread(acts[None])[0] / metrics.REAL_WITHIN_GROUP_DISTANCE
+    assert spread > 0.4, f"the samples of one sentence vary {spread:.2f} x as much as real clips of one group"

@@ -281,7 +281,7 @@ def main(argv=None) -> int:
         models = {"gan": Text2Action.load(args.gan), "baseline": Text2Action.load(args.baseline),
                   "nearest": NearestCaptions(ds.split("train"))}
         if args.retrieval != "none" and (args.retrieval != "retrieval" or (models_dir() / "t2a_retrieval").is_dir()):
-            models = {"retrieval": Text2Action.load(args.retrieval), **models}
+            models = {"retrieval": Text2Action.load(args.retrieval, data=args.data), **models}
         results = {sp: evaluate_split(ds, sp, matcher, models, args.samples, args.seed, args.fid_repeats)
                    for sp in splits}
     except (DatasetError, ValueError, RuntimeError, ModelFileError) as exc:

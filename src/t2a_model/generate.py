@@ -16,7 +16,7 @@ def main(argv=None) -> int:
     ap.add_argument("sentence")
     ap.add_argument("--samples", type=int, default=1, help="samples under different z (default 1)")
     ap.add_argument("--seed", type=int, default=None)
-    ap.add_argument("--model", default=None, help="'gan' (default), 'baseline' or a model folder")
+    ap.add_argument("--model", default=None, help="'gan' (default), 'baseline', 'retrieval' (needs $T2A_DATA) or a model folder")
     ap.add_argument("--out", help="write the (samples, 32, 24) float32 array here (.npy)")
     args = ap.parse_args(argv)
     from .checkpoint import ModelFileError

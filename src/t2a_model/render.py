@@ -171,7 +171,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sentences", nargs="+", help="several sentences under one fixed z (--seed): a row per sentence")
     ap.add_argument("--samples", type=int, help="z samples per sentence (default 3 for one sentence, 1 for --sentences)")
     ap.add_argument("--seed", type=int, default=0, help="z seed (default 0)")
-    ap.add_argument("--model", default=None, help="'gan' (default), 'baseline' or a model folder")
+    ap.add_argument("--model", default=None, help="'gan' (default), 'baseline', 'retrieval' (needs $T2A_DATA) or a model folder")
     ap.add_argument("--out", help="PNG of poses every 0.5 s")
     ap.add_argument("--gif", help="animated GIF of all frames")
     ap.add_argument("--azim", type=float, default=30.0, help="camera azimuth in degrees (0: front view; default 30)")

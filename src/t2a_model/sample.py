@@ -45,9 +45,9 @@ def models_dir() -> Path:
 
 
 class Text2Action:
-    """A loaded text-to-action model (GAN or baseline) ready to sample."""
+    """A loaded text-to-action model (GAN, retrieval-augmented GAN or baseline) ready to sample."""
 
-    def __init__(self, path: Path, device: str = "cpu"):
+    def __init__(self, path: Path, device: str = "cpu", data=None):
         self.path = Path(path)
         self.device = torch.device(device)
         self.cfg, self.E, self.G, self.embedding, self.meta = load_model_dir(self.path, self.device)
@@ -60,24 +60,26 @@ class Text2Action:
             from .retrieval import ExemplarBank
 
             try:
-                self.bank = ExemplarBank.from_dataset(split_seed=int(self.meta.get("provenance", {}).get("split_seed", 0)))
+                self.bank = ExemplarBank.from_dataset(data, split_seed=int(self.meta.get("provenance", {}).get("split_seed", 0)))
             except DatasetError as exc:
                 raise ValueError(f"the retrieval-augmented model {self.path} edits training clips of similar "
                                  f"sentences, read from the dataset ($T2A_DATA): {exc}") from None
 
     @classmethod
-    def load(cls, path: str | os.PathLike | None = None, device: str = "cpu") -> "Text2Action":
-        """``None`` or ``"gan"``: the shipped GAN; ``"baseline"``: the shipped baseline; ``"nearest"``:
-        the caption lookup (:class:`t2a_model.nearest.NearestCaptions`, needs ``$T2A_DATA``); else a folder."""
+    def load(cls, path: str | os.PathLike | None = None, device: str = "cpu", data=None) -> "Text2Action":
+        """``None`` or ``"gan"``: the shipped GAN; ``"baseline"``: the shipped baseline; ``"retrieval"``: the
+        retrieval-augmented GAN; ``"nearest"``: the caption lookup (:class:`t2a_model.nearest.NearestCaptions`);
+        else a folder. The lookup and the retrieval-augmented model read the training clips from ``data``
+        (default ``$T2A_DATA``)."""
         if path is None:
             path = "gan"
         if path == NEAREST:
             from .nearest import NearestCaptions
 
-            return NearestCaptions.from_dataset()
+            return NearestCaptions.from_dataset(data)
         if isinstance(path, str) and path in MODEL_NAMES:
             path = models_dir() / MODEL_NAMES[path]
-        return cls(Path(path), device)
+        return cls(Path(path), device, data)
 
     def encode(self, sentence: str) -> tuple[np.ndarray, list[str], list[str]]:
         """Embeddings (T_i, n_e), tokens and OOV tokens; ValueError for unusable sentences."""

@@ -1,7 +1,7 @@
 """Bring-up: the suite's three nodes, each in its own process, with one command.
 
     python -m t2a_ros.bringup [--gui] [--real-time | --no-real-time] [--domain-id N]
-                              [--open-discovery] [--model gan|baseline|nearest|FOLDER] [--seed N]
+                              [--open-discovery] [--model gan|baseline|retrieval|nearest|FOLDER] [--seed N]
                               [--viewer [PORT]]
 
 Starts ``python -m t2a_ros.bridge_node``, ``python -m t2a_ros.retarget_node`` and
@@ -427,7 +427,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for the nodes (default: inherited)")
     ap.add_argument("--open-discovery", action="store_true",
                     help="discover peers on the subnet (default: this machine only)")
-    ap.add_argument("--model", default=None, help="language model: gan (default), baseline, nearest (the caption lookup; needs $T2A_DATA) or a model folder")
+    ap.add_argument("--model", default=None, help="language model: gan (default), baseline, retrieval (the retrieval-augmented GAN; needs $T2A_DATA), "
+                    "nearest (the caption lookup; needs $T2A_DATA) or a model folder")
     ap.add_argument("--seed", type=int, default=None, help="language node seed (default -1: fresh noise)")
     ap.add_argument("--viewer", nargs="?", type=int, const=8080, default=None, metavar="PORT",
                     help="also start the browser view (t2a_ros.viewer) on 127.0.0.1:PORT (default 8080)")

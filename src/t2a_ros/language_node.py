@@ -96,7 +96,8 @@ class LanguageNode(Node):
         # current model stays), and at start-up ends the node with exit code 2
         try:
             self.declare_parameter("model", "gan", ParameterDescriptor(
-                description="'gan', 'baseline', 'nearest' (the caption lookup, needs $T2A_DATA) or a model folder"))
+                description="'gan', 'baseline', 'retrieval' (the retrieval-augmented GAN, needs $T2A_DATA), 'nearest' "
+                            "(the caption lookup, needs $T2A_DATA) or a model folder"))
             self.declare_parameter("seed", -1, _int_param(
                 "-1: a fresh z every request; else request k uses seed + k", -1, MAX_SEED))
             self.declare_parameter("num_samples", 1, _int_param(
