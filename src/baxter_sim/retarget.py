@@ -64,6 +64,7 @@ from .ik import BoneIK, IKConfig
 from .robot import ARM_JOINTS, Baxter, load_baxter
 from .timescale import hermite_positions, rest_to_rest, scale_segments
 from .trajectory import Trajectory
+from .validate import MAX_FRAMES
 
 NOMINAL_FRAME_DT = 0.1  #: s, the paper's 10 frames per second
 
@@ -185,8 +186,6 @@ def human_bones(poses: np.ndarray) -> np.ndarray:
     return np.stack([rows[:, list(_BONE_ROWS[0])], rows[:, list(_BONE_ROWS[1])]], axis=1)
 
 
-#: most frames a pose sequence may have: 32 s at 10 frames/s (a generated action has 32)
-MAX_FRAMES = 320
 
 
 def validate_poses(poses) -> np.ndarray:
