@@ -259,8 +259,8 @@ def busy_cpus():
         p.wait(5)
 
 
-@pytest.mark.parametrize("sig,when", [(signal.SIGINT, "ready"), (signal.SIGINT, "ready on a loaded CPU"),
-                                      (signal.SIGTERM, "starting")])
+# "ready" is tested on a loaded CPU only: the same checks as on an idle one, where the race shows
+@pytest.mark.parametrize("sig,when", [(signal.SIGINT, "ready on a loaded CPU"), (signal.SIGTERM, "starting")])
 def test_bringup_stops_every_node_and_leaves_no_process(launch, request, sig, when):
     """Ready means working: when bring-up says "suite ready", every node has said it is up (its log
     lines come prefixed with its name) and the bridge's physics runs (the line it writes before its

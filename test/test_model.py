@@ -2,6 +2,7 @@
 run on fixture data, checkpoint round trip, determinism and bad input."""
 
 import json
+import logging
 import subprocess
 import sys
 
@@ -98,25 +99,26 @@ def test_tiny_training_stage1_loss_falls(tiny_run):
         assert (run / f).is_file()
 
 
-def test_resume_continues_from_checkpoint(tiny_run, tmp_path):
+def test_resume_continues_from_checkpoint(tiny_run, tmp_path, monkeypatch, caplog):
     root, run, _ = tiny_run
     import shutil
 
+    from t2a_model import train
+
     run2 = tmp_path / "run"
     shutil.copytree(run, run2)
-    cmd = [sys.executable, "-m", "t2a_model.train", "--data", str(root / "data"), "--run-dir", str(run2), "--tiny",
-           "--schedule", "cpu", "--epochs1", "14", "--epochs2", "3", "--checkpoint-every", "1", "--batch", "8",
-           "--resume"]
-    res = subprocess.run(cmd, capture_output=True, text=True, env={**__import__("os").environ, "T2A_CACHE": str(root / "cache")})
-    assert res.returncode == 0, res.stderr[-3000:]
-    assert "stage 1: resumed at epoch 12" in res.stderr and "stage 2: resumed at epoch 2" in res.stderr
+    monkeypatch.setenv("T2A_CACHE", str(root / "cache"))
+    with caplog.at_level(logging.INFO, logger="t2a_model.train"):  # the script in this process
+        assert train.main(["--data", str(root / "data"), "--run-dir", str(run2), "--tiny", "--schedule", "cpu",
+                           "--epochs1", "14", "--epochs2", "3", "--checkpoint-every", "1", "--batch", "8", "--resume"]) == 0
+    assert "stage 1: resumed at epoch 12" in caplog.text and "stage 2: resumed at epoch 2" in caplog.text
     import csv
 
     rows = list(csv.DictReader(open(run2 / "losses.csv")))
     assert [int(r["epoch"]) for r in rows if r["stage"] == "1"] == list(range(1, 15))
 
 
-def test_stage2_options_average_g_match_moments_and_tune_e(tiny_run, tmp_path):
+def test_stage2_options_average_g_match_moments_and_tune_e(tiny_run, tmp_path, monkeypatch, caplog):
     """--ema keeps G's running average (validated, kept and resumed), --fm adds the pose-moment term,
     --spread the posture-spread term, --lr-e fine-tunes E in stage 2 and the export carries that E."""
     import shutil
@@ -140,14 +142,15 @@ def test_stage2_options_average_g_match_moments_and_tune_e(tiny_run, tmp_path):
     shutil.copytree(run, run2)
     for f in ("stage2.pt", "stage2_best.pt"):  # stage 2 afresh from stage 1
         (run2 / f).unlink()
-    env = {**__import__("os").environ, "T2A_CACHE": str(root / "cache")}
-    cmd = [sys.executable, "-m", "t2a_model.train", "--data", str(root / "data"), "--run-dir", str(run2), "--tiny",
-           "--schedule", "cpu", "--epochs2", "4", "--checkpoint-every", "1", "--batch", "8", "--stage", "2",
-           "--resume", "--ema", "0.9", "--fm", "1.0", "--spread", "1.0", "--lr-e", "1e-3", "--export", str(tmp_path / "models")]
-    res = subprocess.run(cmd, capture_output=True, text=True, env=env)
-    assert res.returncode == 0, res.stderr[-3000:]
+    from t2a_model import train
+
+    monkeypatch.setenv("T2A_CACHE", str(root / "cache"))
+    args = ["--data", str(root / "data"), "--run-dir", str(run2), "--tiny", "--schedule", "cpu", "--epochs2", "2",
+            "--checkpoint-every", "1", "--batch", "8", "--stage", "2", "--resume", "--ema", "0.9", "--fm", "1.0",
+            "--spread", "1.0", "--lr-e", "1e-3", "--export", str(tmp_path / "models")]
+    assert train.main(args) == 0  # in this process: the same script, without another torch start-up
     ck = torch.load(run2 / "stage2.pt", weights_only=True)
-    assert ck["epoch"] == 4 and {"G_ema", "E", "opt_e"} <= set(ck)
+    assert ck["epoch"] == 2 and {"G_ema", "E", "opt_e"} <= set(ck)
     assert any(not torch.equal(ck["G"][k], ck["G_ema"][k]) for k in ck["G"])  # the average lags the weights
     e1 = torch.load(run2 / "stage1_best.pt", weights_only=True)["model"]
     assert any(not torch.equal(v, e1[f"E.{k}"]) for k, v in ck["E"].items())  # E moved in stage 2
@@ -155,9 +158,41 @@ def test_stage2_options_average_g_match_moments_and_tune_e(tiny_run, tmp_path):
     exported = load_file(str(tmp_path / "models" / "t2a_gan" / "model.safetensors"))
     k = next(iter(best["E"]))
     assert torch.allclose(exported[f"E.{k}"].float(), best["E"][k].float(), atol=1e-2)
-    res = subprocess.run(cmd[:cmd.index("--epochs2") + 1] + ["5"] + cmd[cmd.index("--epochs2") + 2:], capture_output=True,
-                         text=True, env=env)
-    assert res.returncode == 0 and "stage 2: resumed at epoch 4 (with G's average)" in res.stderr, res.stderr[-3000:]
+    args[args.index("--epochs2") + 1] = "3"
+    with caplog.at_level(logging.INFO, logger="t2a_model.train"):
+        assert train.main(args) == 0
+    assert "stage 2: resumed at epoch 2 (with G's average)" in caplog.text
+
+
+def test_retrieval_schedule_trains_exports_and_samples_from_its_exemplars(tiny_run, tmp_path, monkeypatch):
+    """--schedule retrieval from stage 1 of the tiny run: stage 2 starts G as the lookup (its edit layers zero),
+    trains with the novelty band, exports t2a_retrieval; the exported model reads its exemplars from the data and
+    returns edited clips, none of them a training clip."""
+    import shutil
+
+    from t2a_model import Text2Action, metrics
+    from t2a_model.data import load_dataset
+
+    root, run, _ = tiny_run
+    run2 = tmp_path / "run"
+    shutil.copytree(run, run2)
+    for f in ("stage2.pt", "stage2_best.pt"):
+        (run2 / f).unlink()
+    from t2a_model import train
+
+    monkeypatch.setenv("T2A_CACHE", str(root / "cache"))
+    assert train.main(["--data", str(root / "data"), "--run-dir", str(run2), "--tiny", "--schedule", "retrieval",
+                       "--epochs2", "2", "--checkpoint-every", "1", "--batch", "8", "--stage", "2", "--resume",
+                       "--export", str(tmp_path / "models")]) == 0
+    info = json.loads((run2 / "train_info_stage2.json").read_text())
+    assert info["k_exemplars"] == 3 and info["novelty_max"] == 0.13
+    assert sorted(p.name for p in (tmp_path / "models").iterdir()) == ["t2a_retrieval"]
+    model = Text2Action.load(tmp_path / "models" / "t2a_retrieval", data=root / "data")
+    assert model.kind == "retrieval" and model.bank is not None
+    acts = model.generate("a man is going to dance now", num_samples=4, seed=0)
+    assert acts.shape == (4, 32, 24) and np.all(np.isfinite(acts))
+    train = np.stack([c.action for c in load_dataset(root / "data").split("train")])
+    assert metrics.novelty(acts, train).min() > 1e-3, "a sample is a training clip unchanged"
 
 
 def test_exported_model_round_trip_and_determinism(tiny_run):

@@ -264,7 +264,7 @@ def test_page_shows_the_robot_and_a_typed_sentence_moves_it(browser, suite, tmp_
         QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=3000, reliability=ReliabilityPolicy.BEST_EFFORT))
     suite.spin(0.5)
     t_base = time.monotonic()
-    suite.spin(3.0)  # the bridge's rate before the viewer and the page exist
+    suite.spin(2.0)  # the bridge's rate before the viewer and the page exist
     base_hz = _stamp_rate(stamps, t_base, time.monotonic())
     viewer = NodeProcess("t2a_ros.viewer", ["--port", "0"], tmp_path / "viewer.log")  # any free port
     try:
@@ -317,7 +317,7 @@ def test_page_shows_the_robot_and_a_typed_sentence_moves_it(browser, suite, tmp_
         browser.js("document.querySelectorAll('.mantine-Notification-closeButton').forEach(b => b.click())")
         t0 = time.monotonic()
         moving_shot = None
-        while time.monotonic() < t0 + 6.0:
+        while time.monotonic() < t0 + 5.0:
             browser.pump(0.05)
             suite.spin(0.05)
             if moving_shot is None and time.monotonic() > t0 + 1.5:
@@ -334,7 +334,7 @@ def test_page_shows_the_robot_and_a_typed_sentence_moves_it(browser, suite, tmp_
         if os.environ.get("T2A_VIEWER_SCREENSHOT"):  # the README's picture: docs/viewer.png
             Image.fromarray(moving_shot).save(os.environ["T2A_VIEWER_SCREENSHOT"])
         rates = re.findall(r"rates: (.*)", viewer.output())
-        print(f"\nbridge joint states: {base_hz:.1f} Hz without the viewer (3 s, robot still), "
+        print(f"\nbridge joint states: {base_hz:.1f} Hz without the viewer (2 s, robot still), "
               f"{bridge_hz:.1f} Hz with the page open (over {t1 - t0:.1f} s, robot moving); "
               f"page websocket frames received while the robot moved ({t_moved - t0:.1f} s): {page_hz:.1f}/s; "
               f"viewer: {' | '.join(rates[-3:]) if rates else '-'}")
