@@ -118,8 +118,10 @@ def evaluate_split(ds, split: str, matcher, models: dict, samples: int = 10, see
     random_clip = rng.integers(len(pool), size=(S, K))
     e_real, a_real = metrics.motion_energy(real), asymmetry(real)
     pool_actions = np.stack([c.action for c in pool])
-    spread_real = metrics.within_group_distance(clips) if any(
-        sum(c.group == g for c in clips) > 1 for g in {c.group for c in clips}) else float("nan")
+    try:
+        spread_real = metrics.within_group_distance(clips)
+    except ValueError:  # no caption group of the split has two clips
+        spread_real = float("nan")
     novelty_real = float(metrics.novelty(real, pool_actions).mean())
 
     def claims(actions: np.ndarray) -> dict:
