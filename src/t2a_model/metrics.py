@@ -46,16 +46,9 @@ def mean_pairwise(x: np.ndarray) -> tuple[float, int]:
 
 
 def sample_diversity(samples: np.ndarray) -> float:
-    """samples (S, K, T, 24): K samples of each of S sentences -> mean pairwise distance."""
-    samples = np.asarray(samples, dtype=np.float64)
-    if samples.ndim != 4 or samples.shape[1] < 2:
-        raise ValueError(f"need (sentences, >=2 samples, T, 24), got {samples.shape}")
-    flat = samples.reshape(samples.shape[0], samples.shape[1], -1)
-    tot = cnt = 0
-    for s in flat:
-        a, b = mean_pairwise(s)
-        tot, cnt = tot + a, cnt + b
-    return tot / cnt
+    """samples (S, K, T, 24): K samples of each of S sentences -> mean pairwise distance (every sentence
+    has as many pairs, so this is the mean of :func:`sentence_spread`)."""
+    return float(sentence_spread(samples).mean())
 
 
 def within_group_distance(clips) -> float:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
 
@@ -108,15 +108,20 @@ class NearestCaptions:
         q = self._tfidf_matrix([tokens])[0]
         return self._tfidf_rows @ q + self.glove_weight * (self._glove_rows @ self._glove_vector(tokens))
 
-    def candidates(self, sentence: str) -> np.ndarray:
-        """Indices of the ``k`` clips of the most similar captions, best first."""
+    def candidates(self, sentence: str, exclude: Iterable[int] = ()) -> np.ndarray:
+        """Indices of the ``k`` clips of the most similar captions, best first, leaving out the clip indices
+        ``exclude`` (t2a_model.retrieval leaves out a training sentence's own caption groups)."""
         order = np.argsort(-self.similarity(sentence), kind="stable")
+        seen = set(exclude)
         out: list[int] = []
         for si in order:
-            out.extend(c for c in self.clips_of[si] if c not in out)
+            for c in self.clips_of[si]:
+                if c not in seen:
+                    seen.add(c)
+                    out.append(c)
             if len(out) >= self.k:
                 break
-        return np.array(out[:self.k])
+        return np.array(out[:self.k], dtype=np.int64)
 
     # -- the Text2Action contract ----------------------------------------------------------------
     def encode(self, sentence: str):

@@ -54,20 +54,11 @@ class ExemplarBank:
     def candidates(self, sentence: str, exclude_groups: Iterable[int] = ()) -> np.ndarray:
         """Clip indices (``candidates`` of them, best first) of the captions most similar to ``sentence``,
         leaving out the clips of ``exclude_groups``."""
-        skip = set(exclude_groups)
-        order = np.argsort(-self.lookup.similarity(sentence), kind="stable")
-        out: list[int] = []
-        seen: set[int] = set()
-        for si in order:
-            for c in self.lookup.clips_of[si]:
-                if c not in seen and self.groups[c] not in skip:
-                    seen.add(c)
-                    out.append(c)
-            if len(out) >= self.n_candidates:
-                break
-        if not out:
-            raise ValueError(f"no clip left to retrieve for {sentence!r} outside caption groups {sorted(skip)}")
-        return np.array(out[:self.n_candidates])
+        skip = sorted(set(exclude_groups))
+        out = self.lookup.candidates(sentence, np.flatnonzero(np.isin(self.groups, skip)).tolist() if skip else ())
+        if not len(out):
+            raise ValueError(f"no clip left to retrieve for {sentence!r} outside caption groups {skip}")
+        return out
 
     def training_candidates(self, sentences: Sequence[str]) -> np.ndarray:
         """(len(sentences), candidates) for sentences of the bank's own captions, each without the caption
