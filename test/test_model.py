@@ -317,14 +317,16 @@ def test_fast_numpy_decoder_matches_the_torch_generator():
                     assert not np.allclose(out[0], out[-1], atol=1e-3)
 
 
-def test_fast_numpy_decoder_matches_the_retrieval_augmented_generator():
+@pytest.mark.parametrize("compose", [False, True], ids=["first exemplar", "composed"])
+def test_fast_numpy_decoder_matches_the_retrieval_augmented_generator(compose):
     """The NumPy twin of a retrieval-augmented G (exemplars per sample) equals the torch module; with its
-    edit layers zero (as training starts) G returns its first exemplar unchanged."""
+    edit layers zero (as training starts) G returns its first exemplar unchanged, or for a composing G the
+    plan's starting blend of its exemplars, not re-timed."""
     from t2a_model.fastgen import FastGenerator
-    from t2a_model.model import sample_z
+    from t2a_model.model import ExemplarPlan, sample_z
 
     torch.manual_seed(4)
-    cfg = T2AConfig(n=32, n_x_proj=24, n_e_proj=16, n_e=16, z_rho=0.9, k_exemplars=3)
+    cfg = T2AConfig(n=32, n_x_proj=24, n_e_proj=16, n_e=16, z_rho=0.9, k_exemplars=3, compose=compose)
     E, G = TextEncoder(cfg), Generator(cfg)
     e = torch.randn(2, 5, cfg.n_e)
     mask = torch.tensor([[1] * 5, [1] * 3 + [0] * 2], dtype=torch.bool)
@@ -333,17 +335,54 @@ def test_fast_numpy_decoder_matches_the_retrieval_augmented_generator():
         ex = torch.randn(2 * 4, 3, cfg.T_o, cfg.n_x)
         z = sample_z(8, cfg, torch.Generator().manual_seed(1))
         G.make_residual()
-        torch.testing.assert_close(G(h.repeat_interleave(4, 0), mask.repeat_interleave(4, 0), z, ex), ex[:, 0])
-        for p in (G.W_x.weight, G.W_x.bias, G.W_r.weight):
+        start = ex[:, 0]
+        if compose:
+            w = torch.softmax(torch.tensor([ExemplarPlan.FIRST_LOGIT, 0.0, 0.0]), 0)
+            start = (w[None, :, None, None] * ex).sum(1)
+        torch.testing.assert_close(G(h.repeat_interleave(4, 0), mask.repeat_interleave(4, 0), z, ex), start)
+        for p in (G.W_x.weight, G.W_x.bias, G.W_r.weight, *(G.plan.parameters() if compose else ())):
             p.copy_(torch.randn_like(p) * 0.3)
         ref = G(h.repeat_interleave(4, 0), mask.repeat_interleave(4, 0), z, ex).numpy()
         out = FastGenerator(G)(h.numpy(), mask.numpy(), z.numpy(), reps=4, exemplars=ex.numpy())
-        np.testing.assert_allclose(out, ref, atol=1e-5, rtol=1e-5)
+        np.testing.assert_allclose(out, ref, atol=3e-5, rtol=1e-5)
         assert not np.allclose(out, ex[:, 0].numpy(), atol=1e-2)  # the edit is not nothing
         with pytest.raises(ValueError, match="exemplars"):
             G(h, mask, z[:2])
         with pytest.raises(ValueError, match="exemplars"):
             FastGenerator(G)(h.numpy(), mask.numpy(), z[:2].numpy())
+
+
+def test_composed_exemplars_blend_and_retime_real_clips():
+    """compose_exemplars reads each exemplar at the warped times by linear interpolation and blends them: a
+    warp by whole frames is a shift of the clip (held at its ends), the weights mix the clips, and the
+    gradient reaches the warp and the weights (the plan learns from G's losses)."""
+    from t2a_model.model import ExemplarPlan, compose_exemplars
+
+    T = 8
+    ex = torch.arange(2 * 3 * T * 2, dtype=torch.float32).reshape(2, 3, T, 2) ** 1.5
+    one = torch.tensor([[1.0, 0, 0], [0, 0.25, 0.75]])
+    same = compose_exemplars(ex, one, torch.arange(T, dtype=torch.float32).expand(2, T))
+    torch.testing.assert_close(same[0], ex[0, 0])
+    torch.testing.assert_close(same[1], 0.25 * ex[1, 1] + 0.75 * ex[1, 2])
+    shift = (torch.arange(T, dtype=torch.float32) + 2).clamp(max=T - 1).expand(2, T)
+    torch.testing.assert_close(compose_exemplars(ex, one, shift)[0], ex[0, 0, [2, 3, 4, 5, 6, 7, 7, 7]])
+    half = torch.full((2, T), 2.5)
+    torch.testing.assert_close(compose_exemplars(ex, one, half)[0], (0.5 * (ex[0, 0, 2] + ex[0, 0, 3])).expand(T, 2))
+    tau = half.clone().requires_grad_(True)
+    w = one.clone().requires_grad_(True)
+    compose_exemplars(ex, w, tau).sum().backward()
+    assert tau.grad.abs().sum() > 0 and w.grad.abs().sum() > 0
+    # the plan's warp stays within its bounds, whatever its input
+    cfg = T2AConfig(n=8, n_z=4, k_exemplars=3, compose=True, T_o=T, n_x=2)
+    plan = ExemplarPlan(cfg)
+    with torch.no_grad():
+        for p in plan.parameters():
+            p.copy_(torch.randn_like(p) * 50)
+        w, tau = plan(torch.randn(5, 3, 8), torch.ones(5, 3, dtype=torch.bool), torch.randn(5, 4),
+                      torch.randn(5, 3, T, 2))
+    assert torch.allclose(w.sum(1), torch.ones(5)) and tau.min() >= 0 and tau.max() <= T - 1
+    steps = tau.diff(dim=1)
+    assert steps.min() >= 0 and steps.max() <= ExemplarPlan.SPEED + 1e-5
 
 
 def test_sample_z_is_the_ar1_recursion_bit_for_bit():

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import Generator
+from .model import ExemplarPlan, Generator
 
 
 class FastGenerator:
@@ -68,6 +68,34 @@ class FastGenerator:
         if self.k:  # [r^1_{t-1}, r^1_t, mean_j r^j_t] -> the gates (x_{t-1}'s exemplar part, then W_r)
             Wr = sd["W_r.weight"]
             self.Ex_T = (half[:, None] * (Gx @ np.concatenate([Xx, Wr], axis=1))).T.astype(np.float32)
+        self.plan = None
+        if cfg.compose:  # ExemplarPlan's MLP, transposed for row-vector products
+            self.plan = tuple(sd[f"plan.{a}.{b}"].T.astype(np.float32) if b == "weight" else sd[f"plan.{a}.{b}"]
+                              .astype(np.float32) for a in ("hidden", "out") for b in ("weight", "bias"))
+
+    def base(self, h: np.ndarray, mask: np.ndarray, z: np.ndarray | None, reps: int,
+             exemplars: np.ndarray) -> np.ndarray:
+        """The clip G edits (B, T_o, n_x): :meth:`t2a_model.model.Generator.base` in NumPy."""
+        if self.plan is None:
+            return exemplars[:, 0].astype(np.float32)
+        Wh, bh, Wo, bo = self.plan
+        B, k, T, nx = exemplars.shape
+        m = mask.astype(np.float32)[..., None]
+        s = np.repeat((h * m).sum(1) / np.maximum(m.sum(1), 1), reps, axis=0)  # (B, n)
+        z1 = np.zeros((B, self.cfg.n_z), np.float32) if z is None else z[:, 0]
+        u = np.tanh(np.concatenate([s, z1, exemplars.mean(2, dtype=np.float32).reshape(B, k * nx)], 1) @ Wh + bh) @ Wo + bo
+        w = np.exp(u[:, :k] - u[:, :k].max(1, keepdims=True))
+        w /= w.sum(1, keepdims=True)
+        speed = np.exp(np.float32(np.log(ExemplarPlan.SPEED)) * np.tanh(u[:, k]))
+        offset = np.float32(ExemplarPlan.OFFSET) * np.tanh(u[:, k + 1])
+        mid = np.float32((T - 1) / 2)
+        tau = np.clip(mid + offset[:, None] + (np.arange(T, dtype=np.float32) - mid) * speed[:, None], 0, T - 1)
+        i0 = np.clip(np.floor(tau), 0, T - 2).astype(np.int64)
+        f = (tau - i0)[:, None, :, None]
+        rows = np.arange(B)[:, None, None]
+        ex = exemplars.astype(np.float32, copy=False)
+        r = ex[rows, np.arange(k)[None, :, None], i0[:, None, :]] * (1 - f) + ex[rows, np.arange(k)[None, :, None], i0[:, None, :] + 1] * f
+        return (w[:, :, None, None] * r).sum(1).astype(np.float32)
 
     def __call__(self, h: np.ndarray, mask: np.ndarray, z: np.ndarray | None, reps: int = 1,
                  exemplars: np.ndarray | None = None) -> np.ndarray:
@@ -102,7 +130,7 @@ class FastGenerator:
         xs = np.empty((T, ny - n - ng, B), f32)
         extra = base = None
         if exemplars is not None:
-            r1 = exemplars[:, 0].astype(f32)  # (B, T, n_x)
+            r1 = self.base(h, mask, z, reps, exemplars)  # (B, T, n_x): the clip G edits
             phi = np.concatenate([np.concatenate([r1[:, :1], r1[:, :-1]], axis=1), r1,
                                   exemplars.mean(1, dtype=f32)], axis=-1)  # (B, T, 3 n_x)
             extra = np.ascontiguousarray((phi @ self.Ex_T).transpose(1, 2, 0))  # (T, 4n, B)

@@ -34,6 +34,9 @@ class T2AConfig:
     z_rho: float = 0.0  #: frame-to-frame correlation of z_t (0: the paper's i.i.d. draw; see sample_z)
     #: retrieved exemplar clips per sample (0: the paper's G; see :class:`Generator` and t2a_model.retrieval)
     k_exemplars: int = 0
+    #: compose the edited clip from all k exemplars (blend weights and a time warp, :class:`ExemplarPlan`)
+    #: instead of editing the first one alone
+    compose: bool = False
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -134,6 +137,58 @@ class GeneratorCell(nn.Module):
         return g, C
 
 
+class ExemplarPlan(nn.Module):
+    """How a composing G builds the clip it edits from its k exemplars (our addition, models/MODEL_CARD.md).
+
+    From the sentence (the mean of E's states over its words), the sample's first noise frame z_1 and the
+    exemplars' mean poses, a small MLP gives blend weights w (softmax over the k clips) and a time warp
+    (a speed within [1/SPEED, SPEED] and an offset within +-OFFSET frames, about the clip's middle). The
+    composed clip is sum_j w_j r^j(tau_t), each exemplar read at the warped time tau_t by linear
+    interpolation (held at its ends): blends and re-timings of real motions stay close to real motions
+    (measured in the model card), which a free per-frame edit does not. Its last layer starts at zero, so
+    training starts from weights softmax(FIRST_LOGIT, 0, ...) and no warp.
+    """
+
+    HIDDEN = 64
+    SPEED = 1.25  #: fastest re-timing (and 1/SPEED the slowest)
+    OFFSET = 3.0  #: largest time shift, frames
+    FIRST_LOGIT = 2.0  #: the first exemplar's starting blend logit (the others 0)
+
+    def __init__(self, cfg: T2AConfig):
+        super().__init__()
+        k = cfg.k_exemplars
+        self.k, self.T = k, cfg.T_o
+        self.hidden = nn.Linear(cfg.n + cfg.n_z + k * cfg.n_x, self.HIDDEN)
+        self.out = nn.Linear(self.HIDDEN, k + 2)
+        nn.init.zeros_(self.out.weight)
+        with torch.no_grad():
+            self.out.bias.zero_()
+            self.out.bias[0] = self.FIRST_LOGIT
+
+    def forward(self, h, mask, z1, exemplars):
+        """h (B, T_i, n), mask (B, T_i), z1 (B, n_z), exemplars (B, k, T, n_x) -> w (B, k), tau (B, T)."""
+        m = mask.to(h.dtype)[..., None]
+        s = (h * m).sum(1) / m.sum(1).clamp_min(1)
+        u = self.out(torch.tanh(self.hidden(torch.cat((s, z1, exemplars.mean(2).flatten(1)), dim=-1))))
+        w = torch.softmax(u[:, :self.k], dim=-1)
+        speed = torch.exp(np.log(self.SPEED) * torch.tanh(u[:, self.k]))
+        offset = self.OFFSET * torch.tanh(u[:, self.k + 1])
+        mid = (self.T - 1) / 2
+        t = torch.arange(self.T, dtype=h.dtype, device=h.device)
+        tau = (mid + offset[:, None] + (t - mid) * speed[:, None]).clamp(0, self.T - 1)
+        return w, tau
+
+
+def compose_exemplars(exemplars: torch.Tensor, w: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+    """sum_j w_j r^j(tau_t): exemplars (B, k, T, n_x), w (B, k), tau (B, T) in [0, T - 1] -> (B, T, n_x)."""
+    T = exemplars.shape[2]
+    i0 = tau.detach().floor().clamp(0, T - 2).long()  # (B, T)
+    f = (tau - i0.to(tau.dtype))[:, None, :, None]  # (B, 1, T, 1); the gradient reaches tau through f
+    idx = i0[:, None, :, None].expand(-1, exemplars.shape[1], -1, exemplars.shape[3])
+    r = exemplars.gather(2, idx) * (1 - f) + exemplars.gather(2, idx + 1) * f
+    return (w[:, :, None, None] * r).sum(1)
+
+
 class Generator(nn.Module):
     """G: attention decoder producing x_1..x_To from x_0, the text states and z (Eqs. 8-17).
 
@@ -147,6 +202,9 @@ class Generator(nn.Module):
     x_t = r^1_t + W_x g_t + b_x (Eq. 17 as a residual on the exemplar), with x_0 = r^1_1, the exemplar's
     first pose. With W_x and W_r zero, G returns its exemplar unchanged: training starts from the lookup's
     realism and learns how to vary it for the sentence and z.
+
+    A composing G (``cfg.compose``) puts in place of r^1 the clip its :class:`ExemplarPlan` builds from all
+    k exemplars (a blend of them, re-timed), from the sentence, z_1 and the exemplars (:meth:`base`).
 
     Sampling on a CPU does not run this module: :class:`t2a_model.sample.Text2Action` runs its NumPy
     twin, :class:`t2a_model.fastgen.FastGenerator` (and :class:`~t2a_model.fastgen.FastEncoder` for E),
@@ -165,6 +223,17 @@ class Generator(nn.Module):
         if cfg.k_exemplars:
             self.W_r = nn.Linear(2 * cfg.n_x, cfg.n_x_proj, bias=False)  # exemplar poses -> x'_t
             nn.init.zeros_(self.W_r.weight)
+            if cfg.compose:
+                self.plan = ExemplarPlan(cfg)
+        elif cfg.compose:
+            raise ValueError("compose needs exemplars (k_exemplars > 0)")
+
+    def base(self, h, mask, z, exemplars) -> torch.Tensor:
+        """The clip G edits (B, T_o, n_x): the first exemplar, or for a composing G the plan's blend."""
+        if not self.cfg.compose:
+            return exemplars[:, 0]
+        w, tau = self.plan(h, mask, z[:, 0], exemplars)
+        return compose_exemplars(exemplars, w, tau)
 
     def make_residual(self) -> None:
         """Turn a decoder's output layer into the exemplar edit: W_x, b_x and x_0 zero (G then returns
@@ -193,7 +262,7 @@ class Generator(nn.Module):
             base, extra = None, None
             x = self.x0.expand(B, -1)
         else:
-            base = exemplars[:, 0]  # (B, T, n_x): the exemplar G edits
+            base = self.base(h, mask, z, exemplars)  # (B, T, n_x): the clip G edits
             extra = self.W_r(torch.cat((base, exemplars.mean(1)), dim=-1))  # (B, T, n_x_proj)
             x = base[:, 0] + self.x0
         out = []

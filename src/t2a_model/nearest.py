@@ -71,7 +71,9 @@ class NearestCaptions:
         docs = [tokenize(s) for s in self.sentences]
         self.dictionary = Dictionary(docs)
         self.tfidf = TfidfModel(dictionary=self.dictionary, smartirs="ntc")  # tf, idf, cosine-normalised
-        self._tfidf_rows = self._tfidf_matrix(docs)
+        # by term: a sentence has a handful of terms, so its TF-IDF scores are a product over those columns
+        # alone (the dense product over all 1,680 terms was a third of a retrieval's time)
+        self._tfidf_cols = np.ascontiguousarray(self._tfidf_matrix(docs).T)
         self._idf = {w: float(self.tfidf.idfs.get(i, 0.0)) for w, i in self.dictionary.token2id.items()}
         self._max_idf = max(self._idf.values())
         self._glove_rows = np.stack([self._glove_vector(d) for d in docs])
@@ -106,7 +108,9 @@ class NearestCaptions:
         """(number of training captions,) similarity of the sentence to each training caption."""
         tokens = tokenize(sentence)
         q = self._tfidf_matrix([tokens])[0]
-        return self._tfidf_rows @ q + self.glove_weight * (self._glove_rows @ self._glove_vector(tokens))
+        terms = np.flatnonzero(q)
+        tfidf = q[terms] @ self._tfidf_cols[terms]
+        return tfidf + self.glove_weight * (self._glove_rows @ self._glove_vector(tokens))
 
     def candidates(self, sentence: str, exclude: Iterable[int] = ()) -> np.ndarray:
         """Indices of the ``k`` clips of the most similar captions, best first, leaving out the clip indices

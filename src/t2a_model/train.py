@@ -53,19 +53,23 @@ log = logging.getLogger("t2a_model.train")
 SCHEDULES = {
     "paper": dict(epochs1=250, epochs2=400, batch=32, lr1=5e-5, lr_d=2e-6, lr_g=2e-6, pairs="all", beta1_2=0.9,
                   amp="fp32", z_rho=0.0, cls=0.0, rec=0.0, adv=1.0, k=1, rec_mode="best", match=0.0, match_g=0.0, ema=0.0,
-                  fm=0.0, lr_e=0.0, spread=0.0, k_exemplars=0, novelty=0.0, novelty_min=0.1, novelty_max=float("inf")),
+                  fm=0.0, lr_e=0.0, spread=0.0, k_exemplars=0, compose=False, novelty=0.0, novelty_min=0.1, novelty_max=float("inf"), resid=0.0, resid_max=0.0),
     # ~1/100 of the paper's optimiser steps, so larger learning rates; D faster than G (two time-scale updates).
     "cpu": dict(epochs1=30, epochs2=130, batch=64, lr1=1e-3, lr_d=1e-3, lr_g=1e-3, pairs="clip", beta1_2=0.5,
                 amp="auto", z_rho=0.9, cls=0.0, rec=0.1, adv=1.0, k=4, rec_mode="best", match=1.0, match_g=1.0, ema=0.0, fm=0.0, lr_e=0.0,
-                spread=0.0, k_exemplars=0, novelty=0.0, novelty_min=0.1, novelty_max=float("inf"),
+                spread=0.0, k_exemplars=0, compose=False, novelty=0.0, novelty_min=0.1, novelty_max=float("inf"),
+                resid=0.0, resid_max=0.0,
                 # from stage-2 epoch 40 on: a stronger pull to the data, a weaker matching term and a slower G
                 # (with the first settings alone motion energy overshot the data's: 1.3 x at epoch 35, 2.2 x at 40)
                 settle=(dict(start=40, rec=0.5, match_g=0.5, lr_g=3e-4), dict(start=100, lr_g=1e-4))),
 }
 #: the retrieval-augmented G (t2a_model.retrieval, models/MODEL_CARD.md): the cpu schedule's stage 1, then a G that
-#: edits k retrieved exemplar clips, from stage 1's decoder with its edit layers zero (it starts as the lookup)
-SCHEDULES["retrieval"] = dict(SCHEDULES["cpu"], epochs2=20, k_exemplars=3, lr_g=3e-4, rec=0.0, match_g=0.3,
-                              novelty=1.0, novelty_min=0.09, novelty_max=0.13, settle=())
+#: composes k retrieved exemplar clips (blend and re-timing, model.ExemplarPlan) and edits the result, from stage
+#: 1's decoder with its edit layers zero (it starts as a blend of real clips); the novelty band holds the sample's
+#: distance from its first exemplar, ``resid_max`` caps the free per-frame edit on top of the composition
+SCHEDULES["retrieval"] = dict(SCHEDULES["cpu"], epochs2=10, k_exemplars=3, compose=True, lr_g=3e-4, rec=0.0,
+                              match_g=0.3, novelty=1.0, novelty_min=0.09, novelty_max=0.13, resid=1.0, resid_max=0.03,
+                              settle=())
 CSV_FIELDS = ["stage", "epoch", "wall_s", "loss", "loss_x", "loss_e", "val_loss", "val_loss_x", "val_loss_e",
               "d_loss", "g_loss", "rec_loss", "d_real", "d_fake", "d_wrong", "match_g", "match_d", "val_d_loss", "val_g_loss",
               "val_diversity", "val_energy_ratio", "val_fid", "val_top3", "val_multimodality", "val_spread", "val_novelty",
@@ -452,6 +456,12 @@ def stage2_step(E, G, D, opt_d, opt_g, corpus: Corpus, b: np.ndarray, sched: dic
     if ex is not None and sched.get("novelty", 0.0):  # an edit smaller than novelty_min returns the exemplar
         lnov = novelty_loss(fake.float(), ex[:, 0], sched["novelty_min"], sched.get("novelty_max", float("inf")))
         loss = loss + sched["novelty"] * lnov
+    if ex is not None and G.cfg.compose and sched.get("resid", 0.0):  # the free edit on top of the composition
+        with amp():
+            base = G.base(hk, mk, z, ex)
+        lres = novelty_loss(fake.float(), base.float(), 0.0, sched["resid_max"])
+        lnov = lnov + lres  # logged with the novelty band (both hold the edit's size)
+        loss = loss + sched["resid"] * lres
     opt_g.zero_grad(set_to_none=True)
     if opt_e is not None:
         opt_e.zero_grad(set_to_none=True)
@@ -597,9 +607,9 @@ def stage2_generator(ae: Autoencoder, sched: dict) -> Generator:
     k = int(sched.get("k_exemplars") or 0)
     if not k:
         return ae.G
-    G = Generator(dataclasses.replace(ae.cfg, k_exemplars=k)).to(ae.G.x0.device)
+    G = Generator(dataclasses.replace(ae.cfg, k_exemplars=k, compose=bool(sched.get("compose")))).to(ae.G.x0.device)
     missing, unexpected = G.load_state_dict(ae.G.state_dict(), strict=False)
-    assert missing == ["W_r.weight"] and not unexpected, (missing, unexpected)
+    assert all(m == "W_r.weight" or m.startswith("plan.") for m in missing) and not unexpected, (missing, unexpected)
     G.make_residual()
     return G
 
@@ -780,7 +790,7 @@ def export(run: Path, out: Path, cfg: T2AConfig, emb, info: dict, device="cpu") 
         if s1_best.is_file() and s2_best.is_file():
             ck, ck2 = _load(s1_best, device), _load(s2_best, device)
             ae.load_state_dict(ck["model"])
-            G = Generator(dataclasses.replace(cfg, k_exemplars=k)).to(device)
+            G = Generator(dataclasses.replace(cfg, k_exemplars=k, compose=bool(info.get("compose")))).to(device)
             G.load_state_dict(ck2["G"])
             save_model_dir(out / "t2a_retrieval", G.cfg, ae.E, G, emb, "retrieval",
                            {**info, "stage1_epoch": ck["epoch"], "stage2_epoch": ck2["epoch"],
