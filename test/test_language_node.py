@@ -55,11 +55,15 @@ def test_unknown_words_warn_and_no_known_word_is_rejected(ros_node, launch):
     assert "qzxwv" in message and "no vocabulary" in message and values["oov"] == "qzxwv"
     st = _say(ros_node, pub, got, "a man waves his hand")
     assert st[-1][2]["stage"] == "generated" and st[-1][0] == DiagnosticStatus.OK, st
+    st = _say(ros_node, pub, got, "un homme mange une pomme")  # GloVe knows French words; the captions do not
+    level, message, values = st[-1]
+    assert values["stage"] == "generated" and level == DiagnosticStatus.WARN, st
+    assert "trained on English captions" in message and "homme" in message and values["oov"] == "", message
     st = _say(ros_node, pub, got, "qzxwv zzkvtq")
     level, message, values = st[-1]
     assert values["stage"] == "rejected" and level == DiagnosticStatus.ERROR
     assert "no known word" in values["reason"] and "qzxwv" in values["reason"], values
-    assert spin_until(ros_node, lambda: len(got["poses"]) == 2, 5) and len(got["poses"]) == 2
+    assert spin_until(ros_node, lambda: len(got["poses"]) == 3, 5) and len(got["poses"]) == 3
     assert proc.alive()
 
 

@@ -34,10 +34,31 @@ def test_models_are_small_and_pickle_free():
     total = 0
     for name in ("t2a_gan", "t2a_baseline", "t2a_retrieval"):
         d = MODELS / name
-        assert sorted(p.name for p in d.iterdir()) == ["config.json", "model.safetensors"]
+        assert sorted(p.name for p in d.iterdir()) == ["config.json", "model.safetensors", "vocabulary.txt"]
         json.loads((d / "config.json").read_text())
         total += sum(p.stat().st_size for p in d.iterdir())
     assert total < 20e6, f"shipped models take {total / 1e6:.1f} MB"
+
+
+def test_each_model_knows_its_training_captions_words_and_flags_other_languages(gan, real_data):
+    """vocabulary.txt beside each model is the words of its training split's captions; a sentence most of
+    whose words are in none of them (French: GloVe knows every word) is flagged, an English one with one
+    new word is not. The lookup flags the same way from its own captions."""
+    from t2a_model import Text2Action
+    from t2a_model.data import caption_vocabulary, load_dataset
+    from t2a_model.request import mostly_unfamiliar
+
+    for name in ("t2a_gan", "t2a_baseline", "t2a_retrieval"):
+        seed = json.loads((MODELS / name / "config.json").read_text())["provenance"].get("split_seed", 0)
+        words = (MODELS / name / "vocabulary.txt").read_text().split()
+        assert words == caption_vocabulary(load_dataset(real_data, seed=seed).split("train")), name
+    for model in (gan, Text2Action.load("nearest", data=real_data)):
+        fr = model.generate_with_info("un homme mange une pomme", 1, seed=0)
+        assert fr.oov == [[]], "GloVe knows the French words: nothing is left out"
+        assert fr.unfamiliar == [["un", "homme", "mange", "une", "pomme"]]
+        assert mostly_unfamiliar(fr.tokens[0], fr.unfamiliar[0])
+        en = model.generate_with_info("a woman drinks a coffee", 1, seed=0)
+        assert en.unfamiliar == [["drinks"]] and not mostly_unfamiliar(en.tokens[0], en.unfamiliar[0])
 
 
 def test_gan_samples_differ_under_z(gan):

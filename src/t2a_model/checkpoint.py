@@ -19,6 +19,7 @@ from .embedding import embedding_from_meta
 from .model import T2AConfig, TextEncoder, Generator
 
 WEIGHTS = "model.safetensors"
+VOCABULARY = "vocabulary.txt"  #: the training captions' words (see save_model_dir)
 CONFIG = "config.json"
 
 
@@ -27,7 +28,9 @@ class ModelFileError(RuntimeError):
 
 
 def save_model_dir(path, cfg: T2AConfig, E: TextEncoder, G: Generator, emb,
-                   kind: str, provenance: dict | None = None, dtype=torch.float16) -> Path:
+                   kind: str, provenance: dict | None = None, dtype=torch.float16, vocabulary=None) -> Path:
+    """Weights, config and (``vocabulary``: :func:`t2a_model.data.caption_vocabulary` of the training
+    split) the words of the training captions, one per line in ``vocabulary.txt``."""
     from safetensors.torch import save_file
 
     path = Path(path)
@@ -38,7 +41,16 @@ def save_model_dir(path, cfg: T2AConfig, E: TextEncoder, G: Generator, emb,
     save_file(tensors, str(path / WEIGHTS))
     meta = {"kind": kind, "config": cfg.to_dict(), "embedding": emb.meta(), "provenance": provenance or {}}
     (path / CONFIG).write_text(json.dumps(meta, indent=1))
+    if vocabulary is not None:
+        (path / VOCABULARY).write_text("".join(f"{w}\n" for w in sorted(vocabulary)))
     return path
+
+
+def load_vocabulary(path) -> frozenset[str] | None:
+    """The training captions' words saved beside a model (``vocabulary.txt``), or None for a folder
+    without that file (a model exported before it existed)."""
+    f = Path(path) / VOCABULARY
+    return frozenset(f.read_text().split()) if f.is_file() else None
 
 
 def load_model_dir(path, device="cpu"):

@@ -60,6 +60,13 @@ def tokenize(sentence: str) -> list[str]:
     return _TOKEN_RE.findall(sentence.lower().replace("'", "").replace("\u2019", ""))
 
 
+def caption_vocabulary(clips) -> list[str]:
+    """The words of the clips' captions (sorted, :func:`tokenize`'s words): what a model trained on them
+    has read. GloVe knows far more words (French ones too), so knowing a word's vector does not mean
+    that the model was trained on it."""
+    return sorted({w for c in clips for s in c.captions for w in tokenize(s)})
+
+
 @dataclass(frozen=True)
 class Clip:
     clip_id: str  #: the file number, e.g. "0003"

@@ -29,7 +29,7 @@ import numpy as np
 from .data import load_dataset, tokenize
 from .embedding import PretrainedEmbedding
 from .pose import NUM_FRAMES, POSE_DIM, normalize_pose
-from .request import Generation, check_encoding, check_request, check_sentence
+from .request import Generation, check_encoding, check_request, check_sentence, unfamiliar_words
 
 K_CLIPS = 20  #: candidate clips per sentence
 GLOVE_WEIGHT = 1.0  #: weight of the GloVe cosine beside the TF-IDF cosine
@@ -149,7 +149,8 @@ class NearestCaptions:
                 pick = np.concatenate([pick, rng.integers(len(cand), size=num_samples - len(cand))])
             out[i] = self.actions[cand[pick]]
         out = normalize_pose(out).astype(np.float32)
-        return Generation(out[0] if single else out, [t for _, t, _ in encoded], [o for _, _, o in encoded])
+        return Generation(out[0] if single else out, [t for _, t, _ in encoded], [o for _, _, o in encoded],
+                          [unfamiliar_words(t, self.dictionary.token2id) for _, t, _ in encoded])
 
     def generate(self, sentence, num_samples: int = 1, seed: int | None = None) -> np.ndarray:
         return self.generate_with_info(sentence, num_samples, seed).actions

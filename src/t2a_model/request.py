@@ -72,3 +72,18 @@ class Generation:
     actions: np.ndarray  #: (num_samples, 32, 24) or (len, num_samples, 32, 24) float32
     tokens: list[list[str]] = field(default_factory=list)
     oov: list[list[str]] = field(default_factory=list)  #: words in no vocabulary, left out of the sentence
+    #: words in none of the model's training captions (known to GloVe or not); empty where the model does not
+    #: know its captions' words (a folder exported without vocabulary.txt)
+    unfamiliar: list[list[str]] = field(default_factory=list)
+
+
+def unfamiliar_words(tokens: Sequence[str], vocabulary) -> list[str]:
+    """The tokens that are in none of the training captions (``vocabulary``; None: unknown, so none)."""
+    return [] if vocabulary is None else [w for w in tokens if w not in vocabulary]
+
+
+def mostly_unfamiliar(tokens: Sequence[str], unfamiliar: Sequence[str]) -> bool:
+    """More than half of a sentence's words are in none of the training captions: the models were trained
+    on English captions, and a sentence in another language (which GloVe may well know the words of) gets
+    an action that does not follow it."""
+    return len(tokens) > 0 and 2 * len(unfamiliar) > len(tokens)

@@ -17,10 +17,10 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from .checkpoint import load_model_dir
+from .checkpoint import load_model_dir, load_vocabulary
 from .fastgen import FastEncoder, FastGenerator
 from .model import sample_z
-from .request import Generation, check_encoding, check_request, check_sentence, pad_batch
+from .request import Generation, check_encoding, check_request, check_sentence, pad_batch, unfamiliar_words
 from .pose import normalize_pose
 
 #: Up to this many sequences (sentences x samples) at once, sampling on a CPU runs the NumPy encoder and
@@ -52,6 +52,7 @@ class Text2Action:
         self.device = torch.device(device)
         self.cfg, self.E, self.G, self.embedding, self.meta = load_model_dir(self.path, self.device)
         self.kind = self.meta.get("kind", "gan")
+        self.vocabulary = load_vocabulary(self.path)  #: the training captions' words (None: not saved)
         self._fast = (FastEncoder(self.E), FastGenerator(self.G)) if self.device.type == "cpu" else None
         #: the retrieval-augmented G's exemplars: the training split of $T2A_DATA (t2a_model.retrieval)
         self.bank = None
@@ -112,7 +113,8 @@ class Text2Action:
                        None if ex is None else torch.from_numpy(ex).to(self.device)).float().cpu().numpy()
         actions = normalize_pose(x).astype(np.float32)
         actions = actions.reshape(len(sentences), num_samples, self.cfg.T_o, self.cfg.n_x)
-        return Generation(actions[0] if single else actions, [t for _, t, _ in encoded], [o for _, _, o in encoded])
+        return Generation(actions[0] if single else actions, [t for _, t, _ in encoded], [o for _, _, o in encoded],
+                          [unfamiliar_words(t, self.vocabulary) for _, t, _ in encoded])
 
     def generate(self, sentence: str | Sequence[str], num_samples: int = 1, seed: int | None = None) -> np.ndarray:
         """(num_samples, 32, 24) float32 actions for a sentence; (len, num_samples, 32, 24) for a list.

@@ -42,6 +42,7 @@ from std_msgs.msg import ColorRGBA, Float32MultiArray, String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from t2a_model.pose import BONES, pose_to_joints
+from t2a_model.request import mostly_unfamiliar
 from t2a_ros.convert import pose_sequence_to_msg
 from t2a_ros.interface import (DOWNSTREAM_TIMEOUT_S, LANGUAGE_NODE, POSE_TOPIC, RELIABLE_QOS, REQUEST_KEY,
                                REQUEST_READER_QOS, RETARGET_NODE, SENTENCE_TOPIC, SKELETON_TOPIC, STATUS_QOS,
@@ -223,9 +224,13 @@ class LanguageNode(Node):
         extra = {"oov": ",".join(res.oov[0]), "generation_ms": f"{ms:.1f}", "samples": n, "model": self.model.kind}
         unknown = res.oov[0]
         note = f"; words in no vocabulary, left out: {', '.join(unknown)}" if unknown else ""
+        foreign = mostly_unfamiliar(res.tokens[0], res.unfamiliar[0])
+        if foreign:
+            note += (f"; the model was trained on English captions and most of these words are in none of them "
+                     f"({', '.join(res.unfamiliar[0][:8])}): the action may not follow the sentence")
         self.status.report("generated", f"generated {res.actions.shape[1]} frames in {ms:.1f} ms{note}",
                            request=request, sentence=sentence,
-                           level=DiagnosticStatus.WARN if unknown else DiagnosticStatus.OK, **extra)
+                           level=DiagnosticStatus.WARN if unknown or foreign else DiagnosticStatus.OK, **extra)
         if not self.retarget_running():
             with self._lock:
                 self.awaiting.pop(request, None)
