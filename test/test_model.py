@@ -118,50 +118,42 @@ def test_resume_continues_from_checkpoint(tiny_run, tmp_path, monkeypatch, caplo
     assert [int(r["epoch"]) for r in rows if r["stage"] == "1"] == list(range(1, 15))
 
 
-def test_stage2_options_average_g_match_moments_and_tune_e(tiny_run, tmp_path, monkeypatch, caplog):
-    """--ema keeps G's running average (validated, kept and resumed), --fm adds the pose-moment term,
-    --spread the posture-spread term, --lr-e fine-tunes E in stage 2 and the export carries that E."""
+def test_removed_stage2_options_are_refused():
+    """--cls, --rec-mode, --ema, --fm, --lr-e and --spread (off in every schedule) were removed after 0705fbd."""
+    from t2a_model import train
+
+    for flag in ("--cls", "--rec-mode", "--ema", "--fm", "--lr-e", "--spread"):
+        with pytest.raises(SystemExit) as exc:
+            train.parse_args(["--schedule", "cpu", flag, "1"])
+        assert exc.value.code == 2
+    assert not {"cls", "rec_mode", "ema", "fm", "lr_e", "spread"} & {k for s in train.SCHEDULES.values() for k in s}
+
+
+def test_a_stage2_checkpoint_of_a_removed_option_resumes_and_exports(tiny_run, tmp_path, monkeypatch, caplog):
+    """A run from before the removal (its stage2.pt holding G's running average and a stage-2 E) resumes without
+    them and says so; its export carries the stage-2 E that its best checkpoint holds."""
     import shutil
 
-    import torch
     from safetensors.torch import load_file
 
-    from t2a_model.train import pose_moment_loss, posture_spread_loss
+    from t2a_model import train
 
-    x = torch.from_numpy(np.random.default_rng(0).normal(size=(6, 32, 24)).astype(np.float32))
-    assert pose_moment_loss(x, x).item() == 0.0 and pose_moment_loss(x * 1.5, x).item() > 0.0
-    # k samples of each of 2 sentences against their caption groups (3 real clips, one slot of padding)
-    fk = x[:4].view(2, 2, 32, 24)
-    group = torch.stack([torch.cat([x[:2], x[4:5], x[5:6]]), torch.cat([x[2:4], x[5:6], x[5:6]])])
-    valid = torch.tensor([[True, True, False, False], [True, True, False, False]])
-    assert posture_spread_loss(fk, group, valid).item() < 1e-10  # same clips: same spread
-    assert posture_spread_loss(fk * 0.1, group, valid).item() > 0.01  # narrower samples
-    assert posture_spread_loss(fk, group, torch.tensor([[True] + [False] * 3] * 2)).item() == 0.0  # one clip: no spread
     root, run, _ = tiny_run
     run2 = tmp_path / "run"
     shutil.copytree(run, run2)
-    for f in ("stage2.pt", "stage2_best.pt"):  # stage 2 afresh from stage 1
-        (run2 / f).unlink()
-    from t2a_model import train
-
+    s2, best = torch.load(run2 / "stage2.pt", weights_only=True), torch.load(run2 / "stage2_best.pt", weights_only=True)
+    E = {k[2:]: v + 0.5 for k, v in torch.load(run2 / "stage1_best.pt", weights_only=True)["model"].items()
+         if k.startswith("E.")}
+    torch.save({**s2, "G_ema": s2["G"], "E": E}, run2 / "stage2.pt")
+    torch.save({**best, "E": E}, run2 / "stage2_best.pt")
     monkeypatch.setenv("T2A_CACHE", str(root / "cache"))
-    args = ["--data", str(root / "data"), "--run-dir", str(run2), "--tiny", "--schedule", "cpu", "--epochs2", "2",
-            "--checkpoint-every", "1", "--batch", "8", "--stage", "2", "--resume", "--ema", "0.9", "--fm", "1.0",
-            "--spread", "1.0", "--lr-e", "1e-3", "--export", str(tmp_path / "models")]
-    assert train.main(args) == 0  # in this process: the same script, without another torch start-up
-    ck = torch.load(run2 / "stage2.pt", weights_only=True)
-    assert ck["epoch"] == 2 and {"G_ema", "E", "opt_e"} <= set(ck)
-    assert any(not torch.equal(ck["G"][k], ck["G_ema"][k]) for k in ck["G"])  # the average lags the weights
-    e1 = torch.load(run2 / "stage1_best.pt", weights_only=True)["model"]
-    assert any(not torch.equal(v, e1[f"E.{k}"]) for k, v in ck["E"].items())  # E moved in stage 2
-    best = torch.load(run2 / "stage2_best.pt", weights_only=True)
-    exported = load_file(str(tmp_path / "models" / "t2a_gan" / "model.safetensors"))
-    k = next(iter(best["E"]))
-    assert torch.allclose(exported[f"E.{k}"].float(), best["E"][k].float(), atol=1e-2)
-    args[args.index("--epochs2") + 1] = "3"
     with caplog.at_level(logging.INFO, logger="t2a_model.train"):
-        assert train.main(args) == 0
-    assert "stage 2: resumed at epoch 2 (with G's average)" in caplog.text
+        assert train.main(["--data", str(root / "data"), "--run-dir", str(run2), "--tiny", "--schedule", "cpu",
+                           "--epochs2", "2", "--batch", "8", "--stage", "2", "--resume",
+                           "--matcher", "none", "--export", str(tmp_path / "models")]) == 0
+    assert "stage 2: resumed at epoch 2" in caplog.text and "--ema and --lr-e were removed" in caplog.text
+    exported = load_file(str(tmp_path / "models" / "t2a_gan" / "model.safetensors"))
+    assert all(torch.allclose(exported[f"E.{k}"].float(), v.float(), atol=1e-2) for k, v in E.items())
 
 
 def test_retrieval_schedule_trains_exports_and_samples_from_its_exemplars(tiny_run, tmp_path, monkeypatch):

@@ -21,7 +21,6 @@ checkpoints, written every ``--checkpoint-every`` epochs), ``losses.csv``, ``los
 from __future__ import annotations
 
 import argparse
-import copy
 import csv
 import dataclasses
 import json
@@ -48,16 +47,17 @@ from . import metrics, precision
 log = logging.getLogger("t2a_model.train")
 
 #: The paper's hyper-parameters, and the measured CPU schedule (see models/MODEL_CARD.md).
-#: cls: weight of D's mismatched-sentence term (0: the paper's D); rec: weight of G's best-of-K
-#: reconstruction term (0: the paper's G loss); adv: weight of G's adversarial term; k: samples per pair.
+#: rec: weight of G's best-of-K reconstruction term (0: the paper's G loss); adv: weight of G's adversarial
+#: term; k: samples per pair; match / match_g: weights of D's and G's matching terms (0: the paper's D and G).
+#: The options that every schedule left off (cls, chamfer rec, ema, fm, lr_e, spread) last existed at 0705fbd.
 SCHEDULES = {
     "paper": dict(epochs1=250, epochs2=400, batch=32, lr1=5e-5, lr_d=2e-6, lr_g=2e-6, pairs="all", beta1_2=0.9,
-                  amp="fp32", z_rho=0.0, cls=0.0, rec=0.0, adv=1.0, k=1, rec_mode="best", match=0.0, match_g=0.0, ema=0.0,
-                  fm=0.0, lr_e=0.0, spread=0.0, k_exemplars=0, compose=False, novelty=0.0, novelty_min=0.1, novelty_max=float("inf"), resid=0.0, resid_max=0.0),
+                  amp="fp32", z_rho=0.0, rec=0.0, adv=1.0, k=1, match=0.0, match_g=0.0,
+                  k_exemplars=0, compose=False, novelty=0.0, novelty_min=0.1, novelty_max=float("inf"), resid=0.0, resid_max=0.0),
     # ~1/100 of the paper's optimiser steps, so larger learning rates; D faster than G (two time-scale updates).
     "cpu": dict(epochs1=30, epochs2=130, batch=64, lr1=1e-3, lr_d=1e-3, lr_g=1e-3, pairs="clip", beta1_2=0.5,
-                amp="auto", z_rho=0.9, cls=0.0, rec=0.1, adv=1.0, k=4, rec_mode="best", match=1.0, match_g=1.0, ema=0.0, fm=0.0, lr_e=0.0,
-                spread=0.0, k_exemplars=0, compose=False, novelty=0.0, novelty_min=0.1, novelty_max=float("inf"),
+                amp="auto", z_rho=0.9, rec=0.1, adv=1.0, k=4, match=1.0, match_g=1.0,
+                k_exemplars=0, compose=False, novelty=0.0, novelty_min=0.1, novelty_max=float("inf"),
                 resid=0.0, resid_max=0.0,
                 # from stage-2 epoch 40 on: a stronger pull to the data, a weaker matching term and a slower G
                 # (with the first settings alone motion energy overshot the data's: 1.3 x at epoch 35, 2.2 x at 40)
@@ -70,6 +70,8 @@ SCHEDULES = {
 SCHEDULES["retrieval"] = dict(SCHEDULES["cpu"], epochs2=10, k_exemplars=3, compose=True, lr_g=3e-4, rec=0.0,
                               match_g=0.3, novelty=1.0, novelty_min=0.09, novelty_max=0.13, resid=1.0, resid_max=0.03,
                               settle=())
+#: d_wrong (D's score of real actions under mismatched sentences) stays a column of NaN: the option that
+#: filled it (cls) was removed after 0705fbd
 CSV_FIELDS = ["stage", "epoch", "wall_s", "loss", "loss_x", "loss_e", "val_loss", "val_loss_x", "val_loss_e",
               "d_loss", "g_loss", "rec_loss", "d_real", "d_fake", "d_wrong", "match_g", "match_d", "val_d_loss", "val_g_loss",
               "val_diversity", "val_energy_ratio", "val_fid", "val_top3", "val_multimodality", "val_spread", "val_novelty",
@@ -91,22 +93,6 @@ class Corpus:
         self.groups = torch.tensor([c.group for c in clips], device=device)
         self.captions = [[index[s] for s in c.captions if keep[index[s]]] for c in clips]
         self.pairs = np.array([(ci, si) for ci, caps in enumerate(self.captions) for si in caps], dtype=np.int64)
-        # describes[c, s]: sentence s is a caption of clip c's caption group (so not a mismatch for it)
-        group_sents: dict[int, set] = {}
-        for c, caps in zip(clips, self.captions):
-            group_sents.setdefault(c.group, set()).update(caps)
-        self.describes = torch.zeros(len(clips), len(sentences), dtype=torch.bool, device=device)
-        for ci, c in enumerate(clips):
-            self.describes[ci, sorted(group_sents[c.group])] = True
-        # members[c]: the clips of clip c's caption group, padded with -1 (for the chamfer term)
-        by_group: dict[int, list[int]] = {}
-        for ci, c in enumerate(clips):
-            by_group.setdefault(c.group, []).append(ci)
-        M = max(len(v) for v in by_group.values())
-        self.members = torch.full((len(clips), M), -1, dtype=torch.long, device=device)
-        for ci, c in enumerate(clips):
-            self.members[ci, :len(by_group[c.group])] = torch.tensor(by_group[c.group], device=device)
-
     def epoch_pairs(self, mode: str, rng: np.random.Generator) -> np.ndarray:
         """'all': every (clip, caption) pair; 'clip': one random caption per clip."""
         if mode == "all":
@@ -324,43 +310,6 @@ def stage1_epoch(ae, opt, corpus: Corpus, sched: dict, rng, amp) -> np.ndarray:
     return tot / n
 
 
-def _bce(logit, target: float, weight=None):
-    t = torch.full_like(logit, target)
-    if weight is None:
-        return F.binary_cross_entropy_with_logits(logit, t)
-    return (F.binary_cross_entropy_with_logits(logit, t, reduction="none") * weight).sum() / weight.sum().clamp_min(1)
-
-
-def pose_moments(x: torch.Tensor) -> list[torch.Tensor]:
-    """Per pose value of (N, T, 24) actions: the mean pose, the spread of the clips' mean poses, the
-    range of motion inside a clip (mean over clips of the std over time), the mean |velocity| and the
-    mean |acceleration| per frame."""
-    v = x[:, 1:] - x[:, :-1]
-    return [x.mean((0, 1)), x.mean(1).std(0), x.std(1).mean(0), v.abs().mean((0, 1)),
-            (v[:, 1:] - v[:, :-1]).abs().mean((0, 1))]
-
-
-def pose_moment_loss(fake: torch.Tensor, real: torch.Tensor) -> torch.Tensor:
-    """Feature matching (Salimans et al. 2016) on :func:`pose_moments`: the squared differences between a
-    batch of generated actions and the batch of real actions of the same sentences, summed."""
-    return sum(((f - r.detach()) ** 2).sum() for f, r in zip(pose_moments(fake), pose_moments(real)))
-
-
-def posture_spread_loss(fk: torch.Tensor, group_actions: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-    """The spread of one sentence's k samples' mean postures against the spread of the mean postures of
-    its caption group's real clips, per pose value: sum of squared differences of the standard
-    deviations, mean over the groups with at least two clips. fk (B, K, T, 24); group_actions
-    (B, M, T, 24) with ``valid`` (B, M) marking the real members."""
-    pf = fk.mean(2).std(1)  # (B, 24)
-    pr = group_actions.mean(2)  # (B, M, 24)
-    w = valid.to(pr.dtype)[..., None]
-    n = w.sum(1)  # (B, 1)
-    mu = (pr * w).sum(1) / n.clamp_min(1)
-    sr = (((pr - mu[:, None]) ** 2 * w).sum(1) / (n - 1).clamp_min(1)).sqrt()
-    keep = (n[:, 0] >= 2).to(pr.dtype)
-    return (((pf - sr.detach()) ** 2).sum(-1) * keep).sum() / keep.sum().clamp_min(1)
-
-
 def novelty_loss(fake: torch.Tensor, base: torch.Tensor, minimum: float, maximum: float = float("inf")) -> torch.Tensor:
     """How far each sample's edit of its exemplar (RMS per pose value) falls outside [minimum, maximum]:
     mean of relu(minimum - rms) + relu(rms - maximum). A retrieval-augmented G must not return its exemplar
@@ -371,45 +320,32 @@ def novelty_loss(fake: torch.Tensor, base: torch.Tensor, minimum: float, maximum
     return (F.relu(minimum - rms) + F.relu(rms - maximum)).mean()
 
 
-def stage2_step(E, G, D, opt_d, opt_g, corpus: Corpus, b: np.ndarray, sched: dict, amp, rng, opt_e=None) -> np.ndarray:
+def stage2_step(E, G, D, opt_d, opt_g, corpus: Corpus, b: np.ndarray, sched: dict, amp, rng) -> np.ndarray:
     """One D step and one G step of Algorithm 1 on the pairs ``b``.
 
-    D: real actions under their sentence are real; G's actions are fake; with ``cls`` > 0 a
-    real action under a sentence of another caption group is fake too (matching-aware D,
-    Reed et al. 2016), so D must read the sentence. G: ``adv`` times the non-saturating loss,
-    plus ``rec`` times the best-of-``k`` reconstruction error (of k samples under different z,
-    only the one closest to the real clip is pulled to it: it fits the data without making G
-    ignore z). With ``match`` > 0, D's contrastive head (:meth:`Discriminator.match`) learns on real
+    D: real actions under their sentence are real; G's actions are fake. G: ``adv`` times the
+    non-saturating loss, plus ``rec`` times the best-of-``k`` reconstruction error (of k samples under
+    different z, only the one closest to the real clip is pulled to it: it fits the data without making
+    G ignore z). With ``match`` > 0, D's contrastive head (:meth:`Discriminator.match`) learns on real
     pairs which sentence of the batch each action belongs to, and G gets ``match_g`` times the
     same loss on its samples: every sample of a sentence must be told apart from the batch's other
-    sentences' actions. Returns (D loss, G loss, reconstruction, D(x), D(G(z)), D(x, wrong
-    sentence), G's matching loss, D's matching loss).
+    sentences' actions. Returns (D loss, G loss, reconstruction, D(x), D(G(z)), NaN (the removed
+    mismatched-sentence figure), G's matching loss, D's matching loss, novelty loss).
     """
     B, K = len(b), int(sched["k"])
     x, e, mask = corpus.batch(b)
     dev = x.device
-    train_e = E.training  # E learns from G's losses in stage 2 only with lr_e > 0 (see run_stage2)
-    with torch.set_grad_enabled(train_e):
-        h_g = E(e)  # what G reads; D always sees E's states as constants
-    h = h_g.detach()
-    if sched["cls"]:  # each action under another pair's sentence; a mismatch unless it describes the action's group
-        wrong = b[:, 1][rng.permutation(B)]
-        mismatch = (~corpus.describes[torch.as_tensor(b[:, 0], device=dev), torch.as_tensor(wrong, device=dev)]).float()
-        e_w, mask_w = corpus.sentence_batch(wrong)
-        with torch.no_grad():
-            h_w = E(e_w)
+    with torch.no_grad():
+        h = E(e)  # E as stage 1 left it: D and G read its states as constants
     hk, mk = h.repeat_interleave(K, 0), mask.repeat_interleave(K, 0)
     z = sample_z(B * K, G.cfg, device=x.device)
     ex = corpus.exemplars(b[:, 1], K, G.cfg.k_exemplars, rng) if G.cfg.k_exemplars else None  # (B K, k, T, 24)
     with amp():
-        fake = G(h_g.repeat_interleave(K, 0) if train_e else hk, mk, z, ex)  # (B K, T, 24)
-        # D step: maximise log D(x, c) + log(1 - D(G(z, c), c)) (Eq. 1) [+ log(1 - D(x, c'))]
+        fake = G(hk, mk, z, ex)  # (B K, T, 24)
+        # D step: maximise log D(x, c) + log(1 - D(G(z, c), c)) (Eq. 1)
         real_logit = D(x, h, mask).float()
         fake_logit = D(fake[::K].detach(), h, mask).float()
-        wrong_logit = D(x, h_w, mask_w).float() if sched["cls"] else None
-    ld = _bce(real_logit, 1.0) + _bce(fake_logit, 0.0)
-    if wrong_logit is not None:
-        ld = ld + sched["cls"] * _bce(wrong_logit, 0.0, mismatch)
+    ld = discriminator_loss(real_logit, fake_logit)
     grp = corpus.groups[torch.as_tensor(b[:, 0], device=dev)]
     own = torch.arange(B, device=dev)
     lm = torch.zeros(())
@@ -426,20 +362,8 @@ def stage2_step(E, G, D, opt_d, opt_g, corpus: Corpus, b: np.ndarray, sched: dic
         fake_logit_g = D(fake, hk, mk).float()
     lg = generator_loss(fake_logit_g)
     fk = fake.float().view(B, K, *x.shape[1:])
-    if sched.get("rec_mode", "best") == "chamfer":
-        # the k samples against every clip of the pair's caption group: each sample is pulled to its
-        # nearest clip (its action is one of the caption's), each clip to its nearest sample (all are covered)
-        mem = corpus.members[torch.as_tensor(b[:, 0], device=dev)]  # (B, M)
-        valid = mem >= 0
-        tgt = corpus.actions[mem.clamp_min(0)]  # (B, M, T, 24)
-        err = ((fk[:, :, None] - tgt[:, None]) ** 2).sum(-1).mean(-1)  # (B, K, M)
-        err = err.masked_fill(~valid[:, None], float("inf"))
-        near = err.min(2).values.mean()
-        cover = err.min(1).values  # (B, M)
-        rec = near + (cover.masked_fill(~valid, 0).sum(1) / valid.sum(1)).mean()
-    else:
-        err = ((fk - x[:, None]) ** 2).sum(-1).mean(-1)  # (B, K)
-        rec = err.min(1).values.mean()
+    err = ((fk - x[:, None]) ** 2).sum(-1).mean(-1)  # (B, K)
+    rec = err.min(1).values.mean()
     loss = sched["adv"] * lg + sched["rec"] * rec
     lmg = torch.zeros(())
     if sched.get("match", 0.0):
@@ -447,11 +371,6 @@ def stage2_step(E, G, D, opt_d, opt_g, corpus: Corpus, b: np.ndarray, sched: dic
             fv, tv = D.match(fake, h, mask)
         lmg = matching_loss(fv.float(), tv.float().detach(), own.repeat_interleave(K), grp.repeat_interleave(K), grp)
         loss = loss + sched["match_g"] * lmg
-    if sched.get("fm", 0.0):
-        loss = loss + sched["fm"] * pose_moment_loss(fk.view(B * K, *x.shape[1:]), x)
-    if sched.get("spread", 0.0):
-        mem = corpus.members[torch.as_tensor(b[:, 0], device=dev)]  # (B, M)
-        loss = loss + sched["spread"] * posture_spread_loss(fk, corpus.actions[mem.clamp_min(0)], mem >= 0)
     lnov = torch.zeros(())
     if ex is not None and sched.get("novelty", 0.0):  # an edit smaller than novelty_min returns the exemplar
         lnov = novelty_loss(fake.float(), ex[:, 0], sched["novelty_min"], sched.get("novelty_max", float("inf")))
@@ -463,33 +382,11 @@ def stage2_step(E, G, D, opt_d, opt_g, corpus: Corpus, b: np.ndarray, sched: dic
         lnov = lnov + lres  # logged with the novelty band (both hold the edit's size)
         loss = loss + sched["resid"] * lres
     opt_g.zero_grad(set_to_none=True)
-    if opt_e is not None:
-        opt_e.zero_grad(set_to_none=True)
     loss.backward()
     torch.nn.utils.clip_grad_norm_(G.parameters(), 1.0)
     opt_g.step()
-    if opt_e is not None:
-        torch.nn.utils.clip_grad_norm_(E.parameters(), 1.0)
-        opt_e.step()
-    d_wrong = (torch.sigmoid(wrong_logit.detach()) * mismatch).sum() / mismatch.sum().clamp_min(1) if wrong_logit is not None else torch.tensor(float("nan"))
     return np.array([ld.item(), lg.item(), rec.item(), torch.sigmoid(real_logit).mean().item(),
-                     torch.sigmoid(fake_logit).mean().item(), float(d_wrong), lmg.item(), lm.item(), lnov.item()])
-
-
-def _frozen_copy(module: torch.nn.Module) -> torch.nn.Module:
-    out = copy.deepcopy(module)
-    out.requires_grad_(False)
-    return out.eval()
-
-
-@torch.no_grad()
-def update_average(avg: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
-    """avg <- decay avg + (1 - decay) model, parameter by parameter; buffers are copied
-    (the exponential moving average of G's weights, Yazici et al. 2019)."""
-    for pa, pm in zip(avg.parameters(), model.parameters()):
-        pa.lerp_(pm.detach(), 1.0 - decay)
-    for ba, bm in zip(avg.buffers(), model.buffers()):
-        ba.copy_(bm)
+                     torch.sigmoid(fake_logit).mean().item(), float("nan"), lmg.item(), lm.item(), lnov.item()])
 
 
 # -- the command line --------------------------------------------------------------------------
@@ -513,19 +410,11 @@ def parse_args(argv=None):
                     help="precision of the forward passes: bf16 autocast, fp32, or auto: bf16 where a probe "
                     "shows it works on this machine, else fp32 (t2a_model.precision; 'none' = fp32)")
     ap.add_argument("--z-rho", dest="z_rho", type=float, help="frame-to-frame correlation of z (0: i.i.d., the paper; 1: one z per sample)")
-    ap.add_argument("--cls", type=float, help="weight of D's mismatched-sentence term (0: the paper's D)")
     ap.add_argument("--rec", type=float, help="weight of G's best-of-k reconstruction term (0: the paper's G loss)")
     ap.add_argument("--adv", type=float, help="weight of G's adversarial term")
     ap.add_argument("--k", type=int, help="samples per pair for the best-of-k term")
     ap.add_argument("--match", type=float, help="weight of D's contrastive matching term (0: none)")
     ap.add_argument("--match-g", dest="match_g", type=float, help="weight of G's contrastive matching term")
-    ap.add_argument("--lr-e", dest="lr_e", type=float, help="stage-2 learning rate of E, trained with G's losses (0: E frozen, the paper)")
-    ap.add_argument("--fm", type=float, help="weight of G's feature matching on pose moments (0: none)")
-    ap.add_argument("--spread", type=float, help="weight of G's posture-spread term: the spread of a sentence's "
-                    "k samples' mean postures against its caption group's clips' (0: none)")
-    ap.add_argument("--ema", type=float, help="decay of the running average of G's weights per step (0: none)")
-    ap.add_argument("--rec-mode", dest="rec_mode", choices=("best", "chamfer"),
-                    help="best: best of k against the pair's clip; chamfer: k samples against the caption group's clips")
     ap.add_argument("--matcher", default="", help="matcher folder for validation (default: models/t2a_matcher; "
                     "'none': select by motion energy and diversity only)")
     ap.add_argument("--device", default="cpu", help="cpu or cuda")
@@ -545,17 +434,15 @@ def resolve_schedule(args) -> dict:
     sched = dict(SCHEDULES[args.schedule])
     if args.lr2 is not None:
         sched["lr_d"] = sched["lr_g"] = args.lr2
-    for k in ("epochs1", "epochs2", "batch", "lr1", "lr_d", "lr_g", "pairs", "amp", "z_rho", "cls", "rec", "adv", "k",
-              "rec_mode", "match", "match_g", "ema", "fm", "lr_e", "spread"):
+    for k in ("epochs1", "epochs2", "batch", "lr1", "lr_d", "lr_g", "pairs", "amp", "z_rho", "rec", "adv", "k",
+              "match", "match_g"):
         if getattr(args, k) is not None:
             sched[k] = getattr(args, k)
     if not 0.0 <= sched["z_rho"] <= 1.0:
         raise ValueError(f"--z-rho must be in [0, 1], got {sched['z_rho']}")
-    if not 0.0 <= sched["ema"] < 1.0:
-        raise ValueError(f"--ema must be in [0, 1), got {sched['ema']}")
     if sched["k"] < 1 or sched["batch"] < 2:
         raise ValueError(f"--k must be at least 1 and --batch at least 2, got {sched['k']} and {sched['batch']}")
-    for k in ("cls", "rec", "adv", "match", "match_g", "fm", "lr_e", "spread"):
+    for k in ("rec", "adv", "match", "match_g"):
         if not (sched[k] >= 0 and math.isfinite(sched[k])):
             raise ValueError(f"--{k} must be a finite weight >= 0, got {sched[k]}")
     return sched
@@ -624,23 +511,16 @@ def run_stage2(ae, train: Corpus, val: Corpus, sched: dict, args, run: Path, amp
     betas = (sched["beta1_2"], 0.999)
     opt_d = torch.optim.Adam(D.parameters(), lr=sched["lr_d"], betas=betas)
     opt_g = torch.optim.Adam(G.parameters(), lr=sched["lr_g"], betas=betas)
-    train_e = sched.get("lr_e", 0.0) > 0  # the paper's stage 2 keeps E from stage 1; lr_e > 0 fine-tunes it with G
-    E.requires_grad_(train_e)
-    E.train(train_e)
-    opt_e = torch.optim.Adam(E.parameters(), lr=sched["lr_e"], betas=betas) if train_e else None
-    e_state = {"E": E, "opt_e": opt_e} if train_e else {}
+    E.requires_grad_(False)
+    E.eval()
     s2, s2_best = run / "stage2.pt", run / "stage2_best.pt"
     start, best = 0, float("inf")
-    G_ema = None  # the running average of G's weights, from the first epoch whose settings have ema > 0
     if args.resume and s2.is_file():
         start, best, ck = load_checkpoint(s2, device, G=G, D=D, opt_d=opt_d, opt_g=opt_g)
-        if train_e and "E" in ck:
-            E.load_state_dict(ck["E"])
-            opt_e.load_state_dict(ck["opt_e"])
-        if "G_ema" in ck:
-            G_ema = _frozen_copy(G)
-            G_ema.load_state_dict(ck["G_ema"])
-        log.info("stage 2: resumed at epoch %d%s", start, " (with G's average)" if G_ema is not None else "")
+        log.info("stage 2: resumed at epoch %d", start)
+        if {"G_ema", "E"} & set(ck):
+            log.warning("stage 2: the checkpoint's G average / stage-2 E are not used (--ema and --lr-e were "
+                        "removed after 0705fbd)")
     bar = tqdm(range(start, sched["epochs2"]), desc="stage 2", initial=start, total=sched["epochs2"], mininterval=5)
     for epoch in bar:
         step_sched = epoch_settings(sched, epoch)
@@ -654,26 +534,20 @@ def run_stage2(ae, train: Corpus, val: Corpus, sched: dict, args, run: Path, amp
         for b in _batches(train.epoch_pairs(sched["pairs"], rng), sched["batch"]):
             if len(b) < 2:
                 continue
-            tot += stage2_step(E, G, D, opt_d, opt_g, train, b, step_sched, amp, rng, opt_e) * len(b)
+            tot += stage2_step(E, G, D, opt_d, opt_g, train, b, step_sched, amp, rng) * len(b)
             n += len(b)
-            if step_sched.get("ema"):
-                G_ema = _frozen_copy(G) if G_ema is None else G_ema
-                update_average(G_ema, G, float(step_sched["ema"]))
         tot /= n
         row = {"stage": 2, "epoch": epoch + 1, "wall_s": round(time.perf_counter() - t_start, 1),
                "d_loss": tot[0], "g_loss": tot[1], "rec_loss": tot[2], "d_real": tot[3], "d_fake": tot[4],
                "d_wrong": tot[5], "match_g": tot[6], "match_d": tot[7], "novelty_loss": tot[8]}
         if (epoch + 1) % args.checkpoint_every == 0 or epoch + 1 == sched["epochs2"]:
-            G_out = G if G_ema is None else G_ema  # the average is what is validated and kept, once there is one
-            v = validate_stage2(E, G_out, D, val, seed=args.seed, **validation)
-            E.train(train_e)
+            v = validate_stage2(E, G, D, val, seed=args.seed, **validation)
             score = float(stage2_score(v, real_group_distance, bool(G.cfg.k_exemplars)))
             row.update(v, val_score=score)
             if score < best:
                 best = score
-                save_checkpoint(s2_best, epoch + 1, best, G=G_out, score=score, **({"E": E} if train_e else {}), **v)
-            extra = {} if G_ema is None else {"G_ema": G_ema}
-            save_checkpoint(s2, epoch + 1, best, G=G, D=D, opt_d=opt_d, opt_g=opt_g, **extra, **e_state)
+                save_checkpoint(s2_best, epoch + 1, best, G=G, score=score, **v)
+            save_checkpoint(s2, epoch + 1, best, G=G, D=D, opt_d=opt_d, opt_g=opt_g)
             bar.set_postfix(d=f"{tot[0]:.3f}", rec=f"{tot[2]:.3f}", fid=f"{v.get('val_fid', float('nan')):.3f}",
                             top3=f"{v.get('val_top3', float('nan')):.3f}", energy=f"{v['val_energy_ratio']:.2f}")
             log.info("stage 2 epoch %d: %s", epoch + 1, json.dumps({k: round(float(x), 4) for k, x in row.items()}))
@@ -807,7 +681,7 @@ def export(run: Path, out: Path, cfg: T2AConfig, emb, info: dict, device="cpu") 
         if s2_best.is_file():
             ck2 = _load(s2_best, device)
             ae.G.load_state_dict(ck2["G"])
-            if "E" in ck2:  # E fine-tuned in stage 2 (lr_e > 0)
+            if "E" in ck2:  # a run that fine-tuned E in stage 2 (--lr-e, removed after 0705fbd)
                 ae.E.load_state_dict(ck2["E"])
             save_model_dir(out / "t2a_gan", cfg, ae.E, ae.G, emb, "gan",
                            {**info, "stage1_epoch": ck["epoch"], "stage2_epoch": ck2["epoch"],
