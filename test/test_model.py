@@ -118,6 +118,33 @@ def test_resume_continues_from_checkpoint(tiny_run, tmp_path, monkeypatch, caplo
     assert [int(r["epoch"]) for r in rows if r["stage"] == "1"] == list(range(1, 15))
 
 
+def test_stage2_loss_terms():
+    """Best-of-K pulls only the sample closest to the real action; the edit band is zero inside its band and
+    grows with the distance outside it; G's matching loss is D's on the K samples of each sentence."""
+    from t2a_model import losses
+
+    rng = np.random.default_rng(0)
+    x = torch.from_numpy(rng.normal(size=(3, 32, 24)).astype(np.float32))
+    fk = torch.stack([x + 1.0, x + 0.1, x - 2.0], 1)  # (B, K = 3, T, 24): the second sample is the closest
+    fk.requires_grad_(True)
+    rec = losses.best_of_k(fk, x)
+    assert abs(rec.item() - 24 * 0.01) < 1e-4
+    rec.backward()
+    assert fk.grad[:, 1].abs().sum() > 0 and fk.grad[:, [0, 2]].abs().sum() == 0
+    edit = x + 0.1  # RMS edit 0.1
+    assert losses.edit_band(edit, x, 0.05, 0.2).item() == 0.0
+    assert abs(losses.edit_band(edit, x, 0.15).item() - 0.05) < 1e-5  # too close to the clip
+    assert abs(losses.edit_band(edit, x, 0.0, 0.03).item() - 0.07) < 1e-5  # too far from it
+    torch.manual_seed(0)
+    D = Discriminator(TINY)
+    h, mask = torch.randn(3, 5, TINY.n), torch.ones(3, 5, dtype=torch.bool)
+    groups = torch.tensor([0, 1, 2])
+    amp = lambda: torch.autocast("cpu", enabled=False)  # noqa: E731  (fp32)
+    d = losses.d_matching(D, x, h, mask, groups, amp)
+    g = losses.g_matching(D, x.repeat_interleave(2, 0), h, mask, groups, amp)  # two copies of each action
+    assert torch.isfinite(d) and abs(d.item() - g.item()) < 1e-5
+
+
 def test_removed_stage2_options_are_refused():
     """--cls, --rec-mode, --ema, --fm, --lr-e and --spread (off in every schedule) were removed after 0705fbd."""
     from t2a_model import train
