@@ -207,7 +207,9 @@ def test_retrieval_schedule_trains_exports_and_samples_from_its_exemplars(tiny_r
     assert info["k_exemplars"] == 3 and info["novelty_max"] == 0.13
     assert sorted(p.name for p in (tmp_path / "models").iterdir()) == ["t2a_retrieval"]
     model = Text2Action.load(tmp_path / "models" / "t2a_retrieval", data=root / "data")
-    assert model.kind == "retrieval" and model.bank is not None
+    assert model.kind == "retrieval" and model.bank is not None and model.cfg.compose
+    words = (tmp_path / "models" / "t2a_retrieval" / "vocabulary.txt").read_text().split()
+    assert words == sorted(set(words)) and "man" in words and model.vocabulary == set(words)
     acts = model.generate("a man is going to dance now", num_samples=4, seed=0)
     assert acts.shape == (4, 32, 24) and np.all(np.isfinite(acts))
     train = np.stack([c.action for c in load_dataset(root / "data").split("train")])

@@ -64,7 +64,12 @@ def caption_vocabulary(clips) -> list[str]:
     """The words of the clips' captions (sorted, :func:`tokenize`'s words): what a model trained on them
     has read. GloVe knows far more words (French ones too), so knowing a word's vector does not mean
     that the model was trained on it."""
-    return sorted({w for c in clips for s in c.captions for w in tokenize(s)})
+    return sentence_vocabulary(s for c in clips for s in c.captions)
+
+
+def sentence_vocabulary(sentences) -> list[str]:
+    """The sorted words (:func:`tokenize`'s) of ``sentences``."""
+    return sorted({w for s in sentences for w in tokenize(s)})
 
 
 @dataclass(frozen=True)
@@ -109,7 +114,12 @@ class Dataset:
 
     def vocabulary(self, split: str | None = None) -> list[str]:
         clips = self.clips if split is None else self.split(split)
-        return sorted({w for c in clips for s in c.captions for w in tokenize(s)})
+        return sentence_vocabulary(s for c in clips for s in c.captions)
+
+
+def sentence_vocabulary(sentences) -> list[str]:
+    """The sorted words (:func:`tokenize`'s) of ``sentences``."""
+    return sorted({w for s in sentences for w in tokenize(s)})
 
     def mean_first_pose(self, split: str = "train") -> np.ndarray:
         """The paper's x_0: the mean of the first frame over a split's clips, (24,)."""

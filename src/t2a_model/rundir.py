@@ -94,9 +94,10 @@ def load(path: Path, device) -> dict:
     return torch.load(path, map_location=device, weights_only=True)
 
 
-def export(run: Path, out: Path, cfg: T2AConfig, emb, info: dict, device="cpu") -> None:
+def export(run: Path, out: Path, cfg: T2AConfig, emb, info: dict, device="cpu", vocabulary=None) -> None:
     """Write ``out/t2a_baseline`` (stage 1's best) and ``out/t2a_gan`` (stage 2's best), or for a
-    retrieval-augmented G (``k_exemplars`` > 0) ``out/t2a_retrieval`` alone."""
+    retrieval-augmented G (``k_exemplars`` > 0) ``out/t2a_retrieval`` alone; ``vocabulary``: the training
+    captions' words, saved beside each model (:func:`t2a_model.checkpoint.save_model_dir`)."""
     ae = Autoencoder(cfg).to(device)
     s1_best, s2_best = run / "stage1_best.pt", run / "stage2_best.pt"
     k = int(info.get("k_exemplars") or 0)
@@ -107,14 +108,15 @@ def export(run: Path, out: Path, cfg: T2AConfig, emb, info: dict, device="cpu") 
             G = Generator(dataclasses.replace(cfg, k_exemplars=k, compose=bool(info.get("compose")))).to(device)
             G.load_state_dict(ck2["G"])
             save_model_dir(out / "t2a_retrieval", G.cfg, ae.E, G, emb, "retrieval",
-                           {**info, "stage1_epoch": ck["epoch"], "stage2_epoch": ck2["epoch"], **_val_figures(ck2)})
+                           {**info, "stage1_epoch": ck["epoch"], "stage2_epoch": ck2["epoch"], **_val_figures(ck2)},
+                           vocabulary=vocabulary)
             log.info("exported %s", out / "t2a_retrieval")
         return
     if s1_best.is_file():
         ck = load(s1_best, device)
         ae.load_state_dict(ck["model"])
         save_model_dir(out / "t2a_baseline", cfg, ae.E, ae.G, emb, "baseline",
-                       {**info, "stage1_epoch": ck["epoch"], "stage1_val_loss": ck["val_loss"]})
+                       {**info, "stage1_epoch": ck["epoch"], "stage1_val_loss": ck["val_loss"]}, vocabulary=vocabulary)
         log.info("exported %s", out / "t2a_baseline")
         if s2_best.is_file():
             ck2 = load(s2_best, device)
@@ -122,7 +124,8 @@ def export(run: Path, out: Path, cfg: T2AConfig, emb, info: dict, device="cpu") 
             if "E" in ck2:  # a run that fine-tuned E in stage 2 (--lr-e, removed after 0705fbd)
                 ae.E.load_state_dict(ck2["E"])
             save_model_dir(out / "t2a_gan", cfg, ae.E, ae.G, emb, "gan",
-                           {**info, "stage1_epoch": ck["epoch"], "stage2_epoch": ck2["epoch"], **_val_figures(ck2)})
+                           {**info, "stage1_epoch": ck["epoch"], "stage2_epoch": ck2["epoch"], **_val_figures(ck2)},
+                           vocabulary=vocabulary)
             log.info("exported %s", out / "t2a_gan")
 
 

@@ -37,7 +37,7 @@ import torch
 
 from . import metrics, precision
 from .corpus import Corpus
-from .data import load_dataset, mean_first_pose
+from .data import load_dataset, mean_first_pose, sentence_vocabulary
 from .embedding import PretrainedEmbedding
 from .model import Autoencoder, T2AConfig
 from .rundir import LossLog, export, load
@@ -227,7 +227,7 @@ def main(argv=None) -> int:
     info["wall_s_this_invocation"] = round(time.perf_counter() - t_start, 1)
     (run / f"train_info_stage{args.stage}.json").write_text(json.dumps(info, indent=1))
     if args.export:
-        export(run, Path(args.export), ae.cfg, emb, info, device)
+        export(run, Path(args.export), ae.cfg, emb, info, device, vocabulary=sentence_vocabulary(train.sentences))
     return 0
 
 
