@@ -10,7 +10,9 @@ Units: rad (m for the fingers), seconds.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
@@ -37,17 +39,83 @@ MAX_PATH_POINTS = 20_000
 
 
 @dataclass(frozen=True)
+class JointTolerance:
+    """One joint's tolerance, like control_msgs/JointTolerance: position (rad or m) and velocity
+    (rad/s or m/s) of |measured - setpoint|; ``math.inf``: not checked."""
+
+    position: float = math.inf
+    velocity: float = math.inf
+
+
+@dataclass(frozen=True)
 class Tolerances:
     """Tracking tolerances of a trajectory, like joint_trajectory_controller's (rad or m, any joint).
 
     ``path``: the largest |measured - setpoint| while it runs; ``goal``: |measured - last
     point| to be reached within ``goal_time`` s after its end. Exceeded: the trajectory is
-    aborted and the robot holds where it is.
+    aborted and the robot holds where it is. ``path_joints`` / ``goal_joints``: (joint name,
+    :class:`JointTolerance`) pairs that replace ``path`` / ``goal`` for those joints (and add a
+    velocity tolerance), as a FollowJointTrajectory goal's ``path_tolerance`` and ``goal_tolerance`` do.
     """
 
     path: float = 0.2
     goal: float = 0.02
     goal_time: float = 0.5
+    path_joints: tuple[tuple[str, JointTolerance], ...] = ()
+    goal_joints: tuple[tuple[str, JointTolerance], ...] = ()
+
+    def for_joints(self, names: Sequence[str]) -> "JointTolerances":
+        """The per-joint arrays for a trajectory of the joints ``names``."""
+        def arrays(default: float, joints) -> tuple[np.ndarray, np.ndarray]:
+            pos, vel = np.full(len(names), float(default)), np.full(len(names), math.inf)
+            given = dict(joints)
+            for k, n in enumerate(names):
+                if n in given:
+                    pos[k], vel[k] = given[n].position, given[n].velocity
+            return pos, vel
+
+        return JointTolerances(tuple(names), *arrays(self.path, self.path_joints), *arrays(self.goal, self.goal_joints),
+                               float(self.goal_time))
+
+
+@dataclass(frozen=True)
+class JointTolerances:
+    """:class:`Tolerances` for one trajectory's joints, as arrays (``math.inf``: not checked)."""
+
+    names: tuple[str, ...]
+    path_position: np.ndarray
+    path_velocity: np.ndarray
+    goal_position: np.ndarray
+    goal_velocity: np.ndarray
+    goal_time: float
+
+    @staticmethod
+    def _worst(err: np.ndarray, tol: np.ndarray) -> int | None:
+        """The joint that exceeds its tolerance by the most, or None."""
+        over = err - tol
+        j = int(np.argmax(over))
+        return j if over[j] > 0 else None
+
+    def path_violation(self, q, q_des, v, v_des, t_into: float) -> str:
+        """Why the measured ``q``, ``v`` are out of the path tolerance around the setpoint ``q_des``,
+        ``v_des`` ``t_into`` s into the trajectory; "" when they are within it."""
+        for what, err, tol in (("", np.abs(q - q_des), self.path_position),
+                               ("'s velocity", np.abs(v - v_des), self.path_velocity)):
+            j = self._worst(err, tol)
+            if j is not None:
+                return (f"path tolerance exceeded: {self.names[j]}{what} is {err[j]:.3g} from its setpoint "
+                        f"{t_into:.3g} s into the trajectory (tolerance {tol[j]:g})")
+        return ""
+
+    def goal_violation(self, q, q_goal, v) -> str:
+        """Why ``q``, ``v`` are not at the goal ``q_goal`` (at rest, within the goal tolerance); "" when they are."""
+        for what, err, tol in (("", np.abs(q - q_goal), self.goal_position),
+                               ("'s velocity", np.abs(v), self.goal_velocity)):
+            j = self._worst(err, tol)
+            if j is not None:
+                return (f"goal tolerance exceeded: {self.names[j]}{what} is {err[j]:.3g} from its goal "
+                        f"{self.goal_time:g} s after the end (tolerance {tol[j]:g})")
+        return ""
 
 
 #: the bridge's tolerances; trajectories retargeted within the URDF limits stay well inside them

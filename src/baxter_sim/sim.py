@@ -50,7 +50,7 @@ from .native import captured_stdout
 from .native import pybullet as p
 from .poses import resolve_pose
 from .robot import joint_limits
-from .safety import JUMP_TOLERANCE, START_STATE_AGE, START_STATE_EVERY, PathChecker, Tolerances
+from .safety import JUMP_TOLERANCE, START_STATE_AGE, START_STATE_EVERY, JointTolerances, PathChecker, Tolerances
 from .timescale import hermite, hermite_rates
 from .trajectory import Trajectory
 from .urdf import resolved_urdf_path
@@ -77,6 +77,7 @@ class _Plan:
     q: np.ndarray  #: (K, J)
     v: np.ndarray | None  #: (K, J) or None: linear
     tol: "Tolerances | None" = None  #: None: not checked
+    lim: "JointTolerances | None" = None  #: tol for this trajectory's joints (made on the first check)
     sq_err: float = 0.0
     n_err: int = 0
     max_err: float = 0.0
@@ -285,7 +286,7 @@ class BaxterSim:
         self._events.append(TrajectoryEvent(tid, "started", t_now, {"duration": float(traj.times[-1]),
                                                                      "points": len(traj)}))
 
-    def _finish(self, kind: str, reason: str = "") -> None:
+    def _finish(self, kind: str, reason: str = "", tolerance: str = "") -> None:
         pl = self._plan
         rms = math.sqrt(pl.sq_err / pl.n_err) if pl.n_err else 0.0
         err_now = np.abs(self._q[pl.idx] - pl.q[-1])
@@ -293,39 +294,39 @@ class BaxterSim:
             "rms_error": rms, "max_error": pl.max_err,
             "goal_error": float(err_now.max()),
             "joint_names": pl.traj.joint_names,
-        } | ({"reason": reason} if reason else {})))
+        } | ({"reason": reason} if reason else {}) | ({"tolerance": tolerance} if tolerance else {})))
         self._plan = None
 
-    def _abort(self, reason: str) -> None:
-        """End the running trajectory as aborted; its joints hold where they are (no jump)."""
+    def _abort(self, reason: str, tolerance: str = "") -> None:
+        """End the running trajectory as aborted (``tolerance``: "path" or "goal", the one exceeded);
+        its joints hold where they are (no jump)."""
         idx = self._plan.idx
-        self._finish("aborted", reason)
+        self._finish("aborted", reason, tolerance)
         self._q_des[idx] = self._q[idx]
         self._v_des[idx] = 0.0
 
     def _check_tolerances(self, pl: _Plan) -> None:
         """After a step: abort ``pl`` past a tolerance, end it as done at its goal."""
         tol, t = pl.tol, self.time
+        if tol is not None and pl.lim is None:
+            pl.lim = tol.for_joints(pl.traj.joint_names)
+        i = pl.idx
         if tol is not None and t < pl.t_end - 1e-12:
-            e = np.abs(self._q[pl.idx] - self._q_des[pl.idx])
-            j = int(np.argmax(e))
-            if e[j] > tol.path:
-                self._abort(f"path tolerance exceeded: {pl.traj.joint_names[j]} is {e[j]:.3g} from its setpoint "
-                            f"{t - pl.t[0]:.3g} s into the trajectory (tolerance {tol.path:g})")
+            why = pl.lim.path_violation(self._q[i], self._q_des[i], self._v[i], self._v_des[i], t - pl.t[0])
+            if why:
+                self._abort(why, "path")
             return
         if t < pl.t_end - 1e-12:
             return
-        self._v_des[pl.idx] = 0.0
+        self._v_des[i] = 0.0
         if tol is None:
             self._finish("done")
             return
-        e = np.abs(self._q[pl.idx] - pl.q[-1])
-        if e.max() <= tol.goal:
+        why = pl.lim.goal_violation(self._q[i], pl.q[-1], self._v[i])
+        if not why:
             self._finish("done")
         elif t >= pl.t_end + tol.goal_time - 1e-12:
-            j = int(np.argmax(e))
-            self._abort(f"goal tolerance exceeded: {pl.traj.joint_names[j]} is {e[j]:.3g} from its goal "
-                        f"{tol.goal_time:g} s after the end (tolerance {tol.goal:g})")
+            self._abort(why, "goal")
 
     @property
     def path_checker(self) -> PathChecker:
@@ -390,13 +391,21 @@ class BaxterSim:
                        "check off to move it out)" if now else ""))
         return {"path_points": checked, "check_ms": (time.perf_counter() - t_start) * 1e3}
 
-    def cancel(self) -> None:
-        """Stop the running trajectory; the robot holds its current setpoint."""
+    def cancel(self, reason: str = "", only: int | None = None) -> None:
+        """Stop the running trajectory (its event: preempted, with ``reason`` if given) and drop one
+        waiting to start; the robot holds its current setpoint. ``only``: stop or drop only the trajectory
+        of this id, if it is running or waiting (an action goal's, which a newer trajectory may have replaced)."""
+        info = {"reason": reason} if reason else {}
         with self.lock:
-            if self._plan is not None:
-                self._finish("preempted")
-            self._pending = None
-            self._v_des[:] = 0.0
+            if self._plan is not None and only in (None, self._plan.id):
+                self._finish("preempted", reason)
+                self._v_des[:] = 0.0
+            if self._pending is not None and only in (None, self._pending[2]):
+                if only is not None:  # a drop the caller asked for by id: its end is an event
+                    self._events.append(TrajectoryEvent(only, "preempted", self.time, {"before_start": True} | info))
+                self._pending = None
+            if only is None:
+                self._v_des[:] = 0.0
 
     @property
     def active(self) -> bool:

@@ -38,6 +38,11 @@ class TrajectoryError(ValueError):
     """A trajectory that cannot be executed; the message names the problem."""
 
 
+class JointNamesError(TrajectoryError):
+    """A trajectory whose joint names are wrong (none, unknown or duplicate ones): what a
+    FollowJointTrajectory result calls INVALID_JOINTS."""
+
+
 #: relative slack on the URDF velocity limits in :func:`validate_trajectory` (rounding in messages)
 VELOCITY_TOLERANCE = 1e-6
 #: most points a trajectory may have (a retargeted 3.2 s action has about 40)
@@ -63,13 +68,13 @@ def validate_trajectory(joint_names: Sequence[str], positions, velocities, times
     limits = limits or joint_limits()
     names = tuple(str(n) for n in joint_names)
     if not names:
-        raise TrajectoryError("trajectory names no joints")
+        raise JointNamesError("trajectory names no joints")
     unknown = [n for n in names if n not in limits.names]
     if unknown:
-        raise TrajectoryError(f"unknown joint name(s) {unknown}; Baxter's joints are {list(limits.names)}")
+        raise JointNamesError(f"unknown joint name(s) {unknown}; Baxter's joints are {list(limits.names)}")
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
-        raise TrajectoryError(f"duplicate joint name(s) {dup}")
+        raise JointNamesError(f"duplicate joint name(s) {dup}")
     J = len(names)
 
     times_a = _float_array(times, "time_from_start")

@@ -43,6 +43,11 @@ range at start-up: exit code 2):
   start_pose (string "neutral" | double[19] URDF order | double[14] right then left arm); read-only
   time_step (double, 0.001, 0.0001 to 0.05)  physics step, s; read-only
 
+With the generated ``control_msgs`` (``t2a-build-interfaces``) it also serves
+``/baxter/follow_joint_trajectory`` (control_msgs/action/FollowJointTrajectory, :mod:`t2a_ros.follow_action`):
+goals run on the same simulator after the same checks, and the newest goal or topic trajectory replaces
+what runs. Without it the node logs that it runs on topics only.
+
 Physics runs in its own thread (:class:`baxter_sim.runner.RealTimeRunner`), which also
 publishes the joint states between steps; a reporter thread turns its trajectory events into
 statuses (so that reporting never delays a physics step); trajectories are checked on a thread
@@ -74,9 +79,10 @@ from baxter_sim.safety import DEFAULT_TOLERANCES
 from baxter_sim.sim import BaxterSim, TrajectoryEvent
 from baxter_sim.validate import MAX_POINTS, TrajectoryError
 
+from .actions import action_type
 from .convert import trajectory_arrays, trajectory_request
-from .interface import (BRIDGE_NODE, CLOCK_TOPIC, JOINT_STATES_TOPIC, SENTENCE_WAIT_S, TOPIC_QOS, TRAJECTORY_TOPIC,
-                        Outcome)
+from .interface import (BRIDGE_NODE, CLOCK_TOPIC, FOLLOW_JOINT_TRAJECTORY_ACTION, JOINT_STATES_TOPIC, SENTENCE_WAIT_S,
+                        TOPIC_QOS, TRAJECTORY_TOPIC, Outcome)
 from .rostime import seconds, time_msg
 from .run import LatestWork, spin_node
 from .status import SentenceBook, StatusReporter
@@ -161,6 +167,15 @@ class BridgeNode(Node):
         self._events: queue.SimpleQueue = queue.SimpleQueue()
         self._reporter = threading.Thread(target=self._report_events, name="reporter", daemon=True)
         self._reporter.start()
+        # FollowJointTrajectory (t2a_ros.follow_action): goals run on the same simulator, after the same checks
+        self.follow = None
+        follow_type, why = action_type(FOLLOW_JOINT_TRAJECTORY_ACTION)
+        if follow_type is None:
+            self.get_logger().warning(f"topics only, no {FOLLOW_JOINT_TRAJECTORY_ACTION} action: {why}")
+        else:
+            from .follow_action import FollowJointTrajectoryServer
+
+            self.follow = FollowJointTrajectoryServer(self, follow_type, SCHEDULE_HORIZON)
         self.runner = RealTimeRunner(self.sim, real_time=bool(self.get_parameter("real_time").value),
                                      tick_period=1.0 / rate, on_tick=self._on_tick)
         # said before the physics starts: the first joint state (which makes the bring-up say "ready") follows it
@@ -269,6 +284,8 @@ class BridgeNode(Node):
         js.velocity = st.velocity.tolist()
         js.effort = st.effort.tolist()
         self.pub_states.publish(js)
+        if self.follow is not None:
+            self.follow.on_tick(sim, stamp)
         for ev in sim.take_events():  # reported by the reporter thread: publishing statuses stays
             self._events.put(ev)       # off the physics thread
 
@@ -286,6 +303,8 @@ class BridgeNode(Node):
                 "aborted": (Outcome.ABORTED, DiagnosticStatus.ERROR)}
 
     def _report(self, ev: TrajectoryEvent) -> None:
+        if self.follow is not None:  # an action goal's end is its result
+            self.follow.on_event(ev)
         with self._req_lock:
             request = self._requests.get(ev.id, "") if ev.kind == "started" else self._requests.pop(ev.id, "")
         req = self._request(request)
@@ -313,6 +332,9 @@ class BridgeNode(Node):
             raise SystemExit(1)
 
     def close(self) -> None:
+        follow = getattr(self, "follow", None)
+        if follow is not None:
+            follow.close()
         work = getattr(self, "traj_work", None)
         if work is not None:
             work.close()

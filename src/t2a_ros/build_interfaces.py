@@ -1,6 +1,6 @@
 """Build the suite's ROS 2 interface packages into the active virtual environment.
 
-    t2a-build-interfaces [--prefix DIR] [--force] [--jobs N]
+    t2a-build-interfaces [--prefix DIR] [--force] [--check] [--jobs N]
     python -m t2a_ros.build_interfaces (the same)
 
 rclpy has no run-time typed actions: an action needs its generated type support. The registry's
@@ -118,6 +118,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--prefix", type=Path, default=None,
                     help="install prefix (default: the active virtual environment, sys.prefix)")
     ap.add_argument("--force", action="store_true", help="rebuild even when nothing changed")
+    ap.add_argument("--check", action="store_true",
+                    help="build nothing: exit 0 when every package is up to date, 1 when one needs a build")
     ap.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 2) // 2),
                     help="compile jobs per package (default: half the CPUs; the two packages build side by side)")
     return ap.parse_args(argv)
@@ -140,6 +142,9 @@ def main(argv=None) -> int:
             todo.append((pkg, digest))
     if not todo:
         return EXIT_OK
+    if args.check:
+        say(f"{', '.join(p for p, _ in todo)}: not built from these sources in {prefix}")
+        return EXIT_FAILED
     missing = missing_tools()
     if missing:
         say(f"cannot build {', '.join(p for p, _ in todo)}: no {', '.join(missing)} on this machine. The suite "

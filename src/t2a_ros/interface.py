@@ -30,6 +30,9 @@ Request ids. The language node gives every sentence it receives an id, ``<start>
 Downstream nodes learn a request's sentence from the language node's statuses
 (:class:`t2a_ros.status.SentenceBook`), so their statuses carry it too.
 
+Actions (:data:`ACTION_TYPES`): the bridge serves :data:`FOLLOW_JOINT_TRAJECTORY_ACTION`, the language
+node :data:`PERFORM_ACTION` (a goal is a sentence; its request id is in its feedback and result).
+
 Every request ends with one of :data:`FINAL_STAGES`: ``done`` (the bridge, with an outcome),
 ``rejected`` (bad input, any node), ``superseded`` (a newer request replaced it in a node's
 one-slot queue before it was worked on) or ``failed`` (a node the request needs is missing:
@@ -74,6 +77,23 @@ TOPIC_TYPES = {
     JOINT_STATES_TOPIC: "sensor_msgs/msg/JointState",
     CLOCK_TOPIC: "rosgraph_msgs/msg/Clock",
 }
+
+# -- actions -----------------------------------------------------------------------------------
+
+#: the bridge's control_msgs/action/FollowJointTrajectory (joint_trajectory_controller's action)
+FOLLOW_JOINT_TRAJECTORY_ACTION = "/baxter/follow_joint_trajectory"
+#: the language node's t2a_interfaces/action/Perform: a sentence, acted out
+PERFORM_ACTION = "/t2a/perform"
+
+#: action -> action type, as ``ros2 action`` names it. The packages are generated into the venv at
+#: install by ``t2a-build-interfaces`` (:mod:`t2a_ros.build_interfaces`); without them the suite runs on
+#: its topics alone (:func:`t2a_ros.actions.action_type` says why)
+ACTION_TYPES = {
+    FOLLOW_JOINT_TRAJECTORY_ACTION: "control_msgs/action/FollowJointTrajectory",
+    PERFORM_ACTION: "t2a_interfaces/action/Perform",
+}
+#: Hz: the least rate of a FollowJointTrajectory goal's feedback (the bridge sends it every other joint state)
+FOLLOW_FEEDBACK_MIN_HZ = 20.0
 
 # -- QoS -------------------------------------------------------------------------------------
 
