@@ -19,6 +19,11 @@ keeps one pending sentence and a newer one replaces it (the older is reported
 ``superseded``), so a flood never builds a backlog of robot motion: the newest sentence wins,
 and every sentence received ends with a status.
 
+With the generated ``t2a_interfaces`` (``t2a-build-interfaces``) it also serves ``/t2a/perform``
+(t2a_interfaces/action/Perform, :mod:`t2a_ros.perform_action`): a goal's sentence becomes a request like a
+message on the topic, with the goal's seed; its feedback follows the request's stages, canceling it stops
+the robot. Without it the node logs that it runs on topics only.
+
 A missing downstream node: right after ``generated``, when no ``t2a_retarget`` subscribes to
 ``/t2a/pose_sequence`` the request is reported ``failed`` ("no t2a_retarget node is running");
 when one does but sends no status for the request within
@@ -43,8 +48,9 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from t2a_model.pose import BONES, pose_to_joints
 from t2a_model.request import mostly_unfamiliar
+from t2a_ros.actions import action_type
 from t2a_ros.convert import pose_sequence_to_msg
-from t2a_ros.interface import (DOWNSTREAM_TIMEOUT_S, LANGUAGE_NODE, POSE_TOPIC, RELIABLE_QOS, REQUEST_KEY,
+from t2a_ros.interface import (DOWNSTREAM_TIMEOUT_S, LANGUAGE_NODE, PERFORM_ACTION, POSE_TOPIC, RELIABLE_QOS, REQUEST_KEY,
                                REQUEST_READER_QOS, RETARGET_NODE, SENTENCE_TOPIC, SKELETON_TOPIC, STATUS_QOS,
                                STATUS_TOPIC)
 from t2a_ros.run import LatestWork, spin_node, subscribes
@@ -131,6 +137,15 @@ class LanguageNode(Node):
         self.create_subscription(DiagnosticStatus, STATUS_TOPIC, self.on_status, STATUS_QOS)
         self.create_timer(0.5, self.check_downstream)
         self.create_timer(1.0 / FPS, self.animate)
+        # t2a_interfaces/action/Perform (t2a_ros.perform_action): a goal is a sentence, made a request by submit()
+        self.perform = None
+        perform_type, why = action_type(PERFORM_ACTION)
+        if perform_type is None:
+            self.get_logger().warning(f"topics only, no {PERFORM_ACTION} action: {why}")
+        else:
+            from t2a_ros.perform_action import PerformServer
+
+            self.perform = PerformServer(self, perform_type, MAX_SEED)
 
     def _load(self, model: str):
         """The loaded, warmed-up model; ValueError saying why it cannot be loaded."""
@@ -159,13 +174,19 @@ class LanguageNode(Node):
         return SetParametersResult(successful=True)
 
     def on_sentence(self, msg: String) -> None:
+        self.submit(msg.data)
+
+    def submit(self, sentence: str, seed: int | None = None) -> str:
+        """Make ``sentence`` a request (a message on the sentence topic, or a Perform goal with its own
+        ``seed``, None: the ``seed`` parameter's rule); returns its id."""
         with self._lock:
             self._received += 1
             request = f"{self._start_id}-{self._received}"
-        old = self.work.put((request, msg.data))
+        old = self.work.put((request, sentence, seed))
         if old is not None:
             self.status.report("superseded", f"superseded by request {request} before it was generated",
                                request=old[0], sentence=old[1], reason=f"superseded by request {request}")
+        return request
 
     def on_status(self, msg: DiagnosticStatus) -> None:
         """Any status of t2a_retarget about a request is its answer."""
@@ -190,13 +211,16 @@ class LanguageNode(Node):
         return subscribes(self, RETARGET_NODE, POSE_TOPIC)
 
     def close(self) -> None:
+        perform = getattr(self, "perform", None)
+        if perform is not None:
+            perform.close()
         work = getattr(self, "work", None)
         if work is not None:
             work.close()
 
     def process(self, item: tuple[str, str]) -> None:
         """Generate the action of one request (the work thread)."""
-        request, sentence = item
+        request, sentence, goal_seed = item
         self.requests += 1
         seed = int(self.get_parameter("seed").value)
         n = int(self.get_parameter("num_samples").value)
@@ -209,7 +233,8 @@ class LanguageNode(Node):
         self.status.report("accepted", "generating an action", request=request, sentence=sentence)
         t0 = time.perf_counter()
         try:
-            res = self.model.generate_with_info(sentence, n, seed=None if seed < 0 else seed + self.requests)
+            z_seed = goal_seed if goal_seed is not None else None if seed < 0 else seed + self.requests
+            res = self.model.generate_with_info(sentence, n, seed=z_seed)
         except Exception as exc:  # not the sentence's fault: the request ends, the node goes on
             why = f"generation failed: {type(exc).__name__}: {exc}"
             self.status.report("failed", why, request=request, sentence=sentence, reason=why)

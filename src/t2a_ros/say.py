@@ -1,12 +1,13 @@
 """Publish one sentence and follow it through the suite until Baxter has acted it out.
 
     python -m t2a_ros.say "a man is waving his hand" [--timeout S] [--wait S] [--domain-id N]
-                          [--open-discovery]
+                          [--open-discovery] [--seed N]
 
 Waits (``--wait`` s) for the language node to subscribe to ``/t2a/sentence``, for a
 joint state on ``/baxter/joint_states`` and for a ``/t2a/status`` writer of each suite node,
 found by name in the ROS graph (the names in :mod:`t2a_ros.interface`), publishes the
-sentence once, then follows ``/t2a/status`` (accepted -> generated -> retargeted ->
+sentence once (as a ``t2a_interfaces/action/Perform`` goal where the language node serves that
+action, so that Ctrl-C cancels it and the robot stops; else on the topic), then follows ``/t2a/status`` (accepted -> generated -> retargeted ->
 executing -> done) and the joint states, printing each step and a summary: time to the
 first motion, the trajectory's duration and slow-down factor (from the retarget node's
 status), the tracking error (from the bridge's) and every joint that moved, by how much.
@@ -41,7 +42,7 @@ from typing import Callable
 import numpy as np
 
 from t2a_ros.interface import (BRIDGE_NODE, FINAL_STAGES, JOINT_STATES_FOLLOW_QOS, JOINT_STATES_TOPIC, LANGUAGE_NODE,
-                               OUTCOME_KEY, POSE_TOPIC, REASON_KEY, RELIABLE_QOS, REQUEST_KEY, RETARGET_NODE,
+                               OUTCOME_KEY, PERFORM_ACTION, POSE_TOPIC, REASON_KEY, RELIABLE_QOS, REQUEST_KEY, RETARGET_NODE,
                                SENTENCE_KEY, SENTENCE_SHOWN, SENTENCE_TOPIC, STAGE_KEY, STATUS_QOS, STATUS_TOPIC,
                                SUITE_NODES, TRAJECTORY_KEY, TRAJECTORY_TOPIC)
 from t2a_ros.interface import Outcome as BridgeOutcome  # this module's Outcome is a sentence's
@@ -62,6 +63,8 @@ EXIT_DONE, EXIT_REJECTED, EXIT_NO_MOTION, EXIT_UNFINISHED, EXIT_NO_SUITE = 0, 1,
 _HANDOVER = {RETARGET: (LANGUAGE, "generated"), BRIDGE: (RETARGET, "retargeted")}
 #: s: how long such a status waits for its hand-over before it is shown anyway (a lost status)
 HOLD_S = 1.0
+#: s: how long, once the suite's topics are up, to wait for the Perform action server to be discovered
+PERFORM_DISCOVERY_S = 1.0
 #: the stages that end a request other than the bridge's done
 ENDING_STAGES = tuple(st for st in FINAL_STAGES if st != "done")
 
@@ -96,6 +99,7 @@ class Outcome:
     events: list[Event] = field(default_factory=list)
     #: the robot was moving at publishing: motion is counted from our 'executing' status on
     track_from_executing: bool = False
+    goal: object = None  #: the Perform goal's send future, when sent as a goal
 
     @property
     def ok(self) -> bool:
@@ -179,6 +183,16 @@ class SentenceFollower:
         self.last_v: np.ndarray | None = None
         self.last_t = 0.0
         self._watch: Outcome | None = None
+        # the Perform action where the language node serves it (and this environment has its type):
+        # a goal instead of a message, which a Ctrl-C can cancel (the robot stops)
+        from t2a_ros.actions import action_type
+
+        self._perform_type, _ = action_type(PERFORM_ACTION)
+        self.perform = None
+        if self._perform_type is not None:
+            from rclpy.action import ActionClient
+
+            self.perform = ActionClient(self.node, self._perform_type, PERFORM_ACTION)
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
 
@@ -245,9 +259,16 @@ class SentenceFollower:
     def wait_ready(self, timeout: float) -> str | None:
         """None once the language node listens, joint states arrive and a status writer of every
         suite node (:data:`t2a_ros.interface.SUITE_NODES`, by name) is matched; else what is missing."""
+        since = []
+
         def ready():
-            return (self.pub.get_subscription_count() > 0 and self.last is not None
-                    and self.status_writers_problem() is None)
+            up = (self.pub.get_subscription_count() > 0 and self.last is not None
+                  and self.status_writers_problem() is None)
+            if up and not since:
+                since.append(time.monotonic())
+            # the action server is discovered a moment after the topics, if the language node serves it at all
+            return up and (self.perform is None or self.perform.server_is_ready()
+                           or time.monotonic() - since[0] > PERFORM_DISCOVERY_S)
 
         self.spin_until(ready, timeout)
         missing = []
@@ -281,8 +302,14 @@ class SentenceFollower:
         return self.spin_until(still, timeout)
 
     # -- one sentence
-    def send(self, sentence: str) -> Outcome:
-        """Publish ``sentence`` and start watching the joint states; follow it with :meth:`follow`."""
+    @property
+    def uses_action(self) -> bool:
+        """:meth:`send` sends a Perform goal (the language node serves the action), not a topic message."""
+        return self.perform is not None and self.perform.server_is_ready()
+
+    def send(self, sentence: str, seed: int = -1) -> Outcome:
+        """Send ``sentence`` (a Perform goal where the action is served, else a message on the sentence topic;
+        ``seed`` only with the action) and start watching the joint states; follow it with :meth:`follow`."""
         o = Outcome(sentence=sentence, joint_names=self.joint_names)
         moving = self.last_v is not None and float(np.max(np.abs(self.last_v))) > REST_VELOCITY
         if moving:  # an earlier trajectory is still running: its motion is not ours
@@ -293,8 +320,20 @@ class SentenceFollower:
         self.events.clear()
         o.t_sent = time.monotonic()
         self._watch = o
-        self.pub.publish(self._String(data=sentence))
+        if self.uses_action:
+            o.goal = self.perform.send_goal_async(self._perform_type.Goal(sentence=sentence, seed=seed))
+        else:
+            self.pub.publish(self._String(data=sentence))
         return o
+
+    def cancel(self, o: Outcome, timeout: float = 2.0) -> bool:
+        """Cancel ``o``'s Perform goal (the robot stops where it is); True when the server took the cancel."""
+        if o.goal is None:
+            return False
+        if not self.spin_until(o.goal.done, timeout) or not o.goal.result().accepted:
+            return False
+        fut = o.goal.result().cancel_goal_async()
+        return self.spin_until(fut.done, timeout) and len(fut.result().goals_canceling) > 0
 
     def follow(self, o: Outcome, timeout: float, progress: Callable[[str], None] | None = None,
                until: str = "done") -> Outcome:
@@ -407,6 +446,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                     help="ROS_DOMAIN_ID to look for the suite on (default: inherited), as the bring-up's")
     ap.add_argument("--open-discovery", action="store_true",
                     help="discover peers on the subnet (default: this machine only), as the bring-up's")
+    ap.add_argument("--seed", type=int, default=-1,
+                    help="z's seed, for a repeatable action (default -1: a fresh one); needs the Perform action")
     ap.add_argument("-q", "--quiet", action="store_true", help="print only the summary")
     args = ap.parse_args(argv)
     try:  # the bring-up's rule for the graph environment (discovery range, domain id), in one place
@@ -434,11 +475,21 @@ def main(argv=None) -> int:
             print(f"say: {problem}", file=sys.stderr)
             return EXIT_NO_SUITE
         progress = None if args.quiet else (lambda text: print(text, flush=True))
-        o = follower.send(args.sentence)
+        if args.seed >= 0 and not follower.uses_action:
+            print(f"say: --seed needs the {PERFORM_ACTION} action, which no language node serves here "
+                  "(run t2a-build-interfaces where the suite runs)", file=sys.stderr)
+            return EXIT_NO_SUITE
+        o = follower.send(args.sentence, seed=args.seed)
         if progress:
             shown = args.sentence if len(args.sentence) <= 80 else args.sentence[:77] + "..."
-            progress(f"[ 0.000 s] sent on {SENTENCE_TOPIC}: {shown!r}")
-        follower.follow(o, args.timeout, progress)
+            how = f"as a goal of {PERFORM_ACTION}" if o.goal is not None else f"on {SENTENCE_TOPIC}"
+            progress(f"[ 0.000 s] sent {how}: {shown!r}")
+        try:
+            follower.follow(o, args.timeout, progress)
+        except KeyboardInterrupt:
+            if follower.cancel(o):
+                print("canceled: the robot holds where it is", flush=True)
+            return 130
         print(o.summary(), flush=True)
         return o.code
     except KeyboardInterrupt:
