@@ -20,6 +20,7 @@ import pytest
 
 SCRIPTS = {
     "t2a-bringup": "t2a_ros.bringup", "t2a-say": "t2a_ros.say", "t2a-demo": "t2a_ros.demo", "t2a-record": "t2a_ros.record",
+    "t2a-build-interfaces": "t2a_ros.build_interfaces",
     "t2a_language": "t2a_ros.language_node", "t2a_retarget": "t2a_ros.retarget_node",
     "baxter_bridge": "t2a_ros.bridge_node", "t2a_viewer": "t2a_ros.viewer",
 }
@@ -41,7 +42,8 @@ def test_each_script_is_installed_and_is_the_modules_main():
         assert eps[script].load() is importlib.import_module(module).main
 
 
-@pytest.mark.parametrize("script, option", [("t2a-say", "--timeout"), ("t2a-bringup", "--model"), ("t2a-demo", "--model")])
+@pytest.mark.parametrize("script, option", [("t2a-say", "--timeout"), ("t2a-bringup", "--model"), ("t2a-demo", "--model"),
+                                            ("t2a-build-interfaces", "--check")])
 def test_helpers_print_their_usage(script, option):
     r = _run(script, "--help")
     assert r.returncode == 0 and r.stdout.startswith("usage:") and option in r.stdout, r

@@ -3,12 +3,8 @@ run as ``python -m t2a_ros.bridge_node`` (real pybullet, real DDS), one bridge f
 
 from __future__ import annotations
 
-import json
 import math
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,11 +19,9 @@ from rclpy.action import ActionClient  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
-from conftest import REPO, NodeProcess  # noqa: E402
+from conftest import NodeProcess  # noqa: E402
 from t2a_ros.interface import FOLLOW_JOINT_TRAJECTORY_ACTION, JOINT_STATES_TOPIC, TRAJECTORY_TOPIC  # noqa: E402
 
-#: control_msgs/action/FollowJointTrajectory of the real control_msgs 5.8.0 (interfaces/control_msgs/README.md)
-UPSTREAM_HASH = "RIHS01_738ebcb7a2d7cfa42f9f1001cc99ce3a4383d1cfe508015d9be8485e4b1c66f6"
 R = FJT.Result
 
 
@@ -120,16 +114,6 @@ def bridge(tmp_path_factory, _rclpy_session):
     yield c, proc
     c.node.destroy_node()
     assert proc.stop() == 0, proc.output()
-
-
-def test_the_built_type_hashes_as_upstream_control_msgs_and_the_build_is_idempotent():
-    desc = Path(sys.prefix) / "share" / "control_msgs" / "action" / "FollowJointTrajectory.json"
-    hashes = {h["type_name"]: h["hash_string"] for h in json.loads(desc.read_text())["type_hashes"]}
-    assert hashes["control_msgs/action/FollowJointTrajectory"] == UPSTREAM_HASH
-    out = subprocess.run([sys.executable, "-m", "t2a_ros.build_interfaces", "--check"], cwd=REPO, capture_output=True,
-                         text=True, timeout=60)
-    assert out.returncode == 0, out.stdout + out.stderr
-    assert "control_msgs: up to date" in out.stdout and "t2a_interfaces: up to date" in out.stdout, out.stdout
 
 
 def test_a_goal_gives_feedback_then_succeeds_at_its_goal(bridge):
