@@ -20,6 +20,11 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>action_msgs</exec_depend>
+  <!-- the actions: the real control_msgs (ros-jazzy-control-msgs), and t2a_interfaces from interfaces/ of this
+       repository, copied into the workspace (a pip-only venv generates both with t2a-build-interfaces) -->
+  <exec_depend>control_msgs</exec_depend>
+  <exec_depend>t2a_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>

@@ -151,7 +151,7 @@ def test_invalid_goals_end_with_their_error_codes_and_the_robot_holds(bridge):
         (c.trajectory(["right_s0"], [(1.0, [s0], [])]),
          {"path_tolerance": [JointTolerance(name="right_s0", position=-2.0)]}, R.INVALID_GOAL, "-2"),
         (c.trajectory(["right_s0"], [(1.0, [s0], [])]),
-         {"goal_tolerance": [JointTolerance(name="left_s0", position=0.1)]}, R.INVALID_GOAL, "left_s0"),
+         {"goal_tolerance": [JointTolerance(name="left_elbow", position=0.1)]}, R.INVALID_GOAL, "left_elbow"),
     ]
     for traj, extra, code, words in cases:
         status, res = c.result(c.send(traj, **extra))

@@ -332,9 +332,6 @@ class BridgeNode(Node):
             raise SystemExit(1)
 
     def close(self) -> None:
-        follow = getattr(self, "follow", None)
-        if follow is not None:
-            follow.close()
         work = getattr(self, "traj_work", None)
         if work is not None:
             work.close()
@@ -345,6 +342,9 @@ class BridgeNode(Node):
         if reporter is not None:
             self._events.put(None)
             reporter.join(timeout=5.0)
+        follow = getattr(self, "follow", None)  # after the physics and reporter threads that feed it
+        if follow is not None:
+            follow.close()
         sim = getattr(self, "sim", None)
         if sim is not None:
             sim.close()

@@ -65,7 +65,8 @@ def goal_tolerances(goal, result_cls, default: Tolerances = DEFAULT_TOLERANCES,
                     joints: tuple[str, ...] = ()) -> Tolerances:
     """The tolerances of a FollowJointTrajectory goal over ``default``, JTC's way: per joint, 0 keeps the
     default, -1 removes it, a positive value replaces it; ``goal_time_tolerance`` 0 keeps the default.
-    GoalError (INVALID_GOAL) for a negative value other than -1, a non-finite one, or a joint not in ``joints``."""
+    GoalError (INVALID_GOAL) for a negative value other than -1, a non-finite one, or a joint not in ``joints``
+    (the robot's; a tolerance of a joint the trajectory leaves out has no effect, as in the controller)."""
     def one(kind: str, value: float, name: str) -> float:
         if not math.isfinite(value) or (value < 0 and value != -1.0):
             raise GoalError(result_cls.INVALID_GOAL, f"{kind} of {name} is {value:g}: a tolerance is > 0, "
@@ -76,8 +77,8 @@ def goal_tolerances(goal, result_cls, default: Tolerances = DEFAULT_TOLERANCES,
         out = {}
         for t in items:
             if t.name not in joints:
-                raise GoalError(result_cls.INVALID_GOAL, f"{kind} names joint {t.name!r}, which the trajectory does "
-                                f"not move (its joints: {list(joints)})")
+                raise GoalError(result_cls.INVALID_GOAL, f"{kind} names joint {t.name!r}, which is not one of "
+                                f"Baxter's joints {list(joints)}")
             pos = one(f"{kind}.position", t.position, t.name)
             vel = one(f"{kind}.velocity", t.velocity, t.name)
             one(f"{kind}.acceleration", t.acceleration, t.name)  # checked for sense; the robot measures none
@@ -183,7 +184,7 @@ class FollowJointTrajectoryServer:
             raise GoalError(R.INVALID_JOINTS, str(exc)) from None
         except TrajectoryError as exc:
             raise GoalError(R.INVALID_GOAL, str(exc)) from None
-        tol = goal_tolerances(goal, R, joints=traj.joint_names)
+        tol = goal_tolerances(goal, R, joints=self.sim.joint_names)
         now = self.node._now()
         stamp = seconds(msg.header.stamp)
         ahead = stamp - now if stamp > 0 else 0.0

@@ -92,8 +92,6 @@ ACTION_TYPES = {
     FOLLOW_JOINT_TRAJECTORY_ACTION: "control_msgs/action/FollowJointTrajectory",
     PERFORM_ACTION: "t2a_interfaces/action/Perform",
 }
-#: Hz: the least rate of a FollowJointTrajectory goal's feedback (the bridge sends it every other joint state)
-FOLLOW_FEEDBACK_MIN_HZ = 20.0
 
 # -- QoS -------------------------------------------------------------------------------------
 
