@@ -67,9 +67,10 @@ def missing_tools() -> list[str]:
 
 
 def source_hash(pkg_dir: Path, prefix: Path) -> str:
-    """What a build depends on: every file of the package, the interpreter and the prefix."""
+    """What a build depends on: every file of the package, the interpreter (its version and environment:
+    ``python`` and ``python3.11`` of one venv are one interpreter) and the prefix."""
     h = hashlib.sha256()
-    h.update(f"{sys.version}|{sys.executable}|{prefix}".encode())
+    h.update(f"{sys.version}|{sys.prefix}|{prefix}".encode())
     for f in sorted(p for p in pkg_dir.rglob("*") if p.is_file()):
         h.update(str(f.relative_to(pkg_dir)).encode())
         h.update(f.read_bytes())
