@@ -99,7 +99,8 @@ def build(pkg: str, src: Path, prefix: Path, jobs: int, log: Path) -> None:
     gen = ["-G", "Ninja"] if shutil.which("ninja") else []
     with tempfile.TemporaryDirectory(prefix=f"t2a_build_{pkg}_") as tmp, open(log, "w") as out:
         steps = [
-            ["cmake", str(src), *gen, f"-DCMAKE_PREFIX_PATH={env['CMAKE_PREFIX_PATH'].replace(os.pathsep, ';')}", f"-DCMAKE_INSTALL_PREFIX={prefix}",
+            ["cmake", str(src), *gen, f"-DCMAKE_PREFIX_PATH={env['CMAKE_PREFIX_PATH'].replace(os.pathsep, ';')}",
+             f"-DCMAKE_INSTALL_PREFIX={prefix}",
              f"-DPython3_EXECUTABLE={sys.executable}", "-DBUILD_TESTING=OFF", "-DCMAKE_BUILD_TYPE=Release"],
             ["cmake", "--build", ".", "--parallel", str(jobs)],
             ["cmake", "--install", "."],

@@ -251,7 +251,8 @@ class FollowJointTrajectoryServer:
         elif run.cancel_requested:
             self._end(run, "canceled", R.SUCCESSFUL, CANCELED_REASON + "; the robot holds where it is")
         else:
-            self._end(run, "abort", R.INVALID_GOAL, run.preempted_by or f"preempted by a trajectory on {TRAJECTORY_TOPIC}")
+            why = run.preempted_by or f"preempted by a trajectory on {TRAJECTORY_TOPIC}"
+            self._end(run, "abort", R.INVALID_GOAL, why)
 
     # -- the physics thread, between steps
     def on_tick(self, sim, stamp) -> None:

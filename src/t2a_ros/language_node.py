@@ -50,9 +50,9 @@ from t2a_model.pose import BONES, pose_to_joints
 from t2a_model.request import mostly_unfamiliar
 from t2a_ros.actions import action_type
 from t2a_ros.convert import pose_sequence_to_msg
-from t2a_ros.interface import (DOWNSTREAM_TIMEOUT_S, LANGUAGE_NODE, PERFORM_ACTION, POSE_TOPIC, RELIABLE_QOS, REQUEST_KEY,
-                               REQUEST_READER_QOS, RETARGET_NODE, SENTENCE_TOPIC, SKELETON_TOPIC, STATUS_QOS,
-                               STATUS_TOPIC)
+from t2a_ros.interface import (DOWNSTREAM_TIMEOUT_S, LANGUAGE_NODE, PERFORM_ACTION, POSE_TOPIC, RELIABLE_QOS,
+                               REQUEST_KEY, REQUEST_READER_QOS, RETARGET_NODE, SENTENCE_TOPIC, SKELETON_TOPIC,
+                               STATUS_QOS, STATUS_TOPIC)
 from t2a_ros.run import LatestWork, spin_node, subscribes
 from t2a_ros.status import StatusReporter, status_values
 
@@ -218,8 +218,9 @@ class LanguageNode(Node):
         if work is not None:
             work.close()
 
-    def process(self, item: tuple[str, str]) -> None:
-        """Generate the action of one request (the work thread)."""
+    def process(self, item: tuple[str, str, int | None]) -> None:
+        """Generate the action of one request (the work thread): (request id, sentence, a Perform goal's
+        seed or None)."""
         request, sentence, goal_seed = item
         self.requests += 1
         seed = int(self.get_parameter("seed").value)
