@@ -114,12 +114,7 @@ class Dataset:
 
     def vocabulary(self, split: str | None = None) -> list[str]:
         clips = self.clips if split is None else self.split(split)
-        return sentence_vocabulary(s for c in clips for s in c.captions)
-
-
-def sentence_vocabulary(sentences) -> list[str]:
-    """The sorted words (:func:`tokenize`'s) of ``sentences``."""
-    return sorted({w for s in sentences for w in tokenize(s)})
+        return caption_vocabulary(clips)
 
     def mean_first_pose(self, split: str = "train") -> np.ndarray:
         """The paper's x_0: the mean of the first frame over a split's clips, (24,)."""
