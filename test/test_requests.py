@@ -32,7 +32,7 @@ from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
 from conftest import REPO, NodeProcess, spin_until  # noqa: E402
 from t2a_ros.convert import pose_sequence_request, trajectory_request  # noqa: E402
-from t2a_ros.interface import FINAL_STAGES, STATUS_QOS, SUITE_NODES  # noqa: E402
+from t2a_ros.interface import FINAL_STAGES, STATUS_QOS, SUITE_NODES, status_requests  # noqa: E402
 from t2a_ros.say import EXIT_DONE, SentenceFollower  # noqa: E402
 from t2a_ros.status import status_values  # noqa: E402
 
@@ -52,7 +52,7 @@ class Probe:
         self.pose_requests: list[str] = []
         self.trajectory_requests: list[str] = []
         rel = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000, reliability=STATUS_QOS.reliability,
+        deep = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=STATUS_QOS.reliability,
                           durability=STATUS_QOS.durability)
         self.pub = node.create_publisher(String, "/t2a/sentence", rel)
         node.create_subscription(DiagnosticStatus, "/t2a/status",
@@ -68,7 +68,7 @@ class Probe:
         return spin_until(self.node, predicate, timeout)
 
     def of(self, request: str) -> list[tuple[float, str, dict]]:
-        return [e for e in self.status if e[2].get("request") == request]
+        return [e for e in self.status if request in status_requests(e[2])]
 
 
 @pytest.fixture(scope="module")
@@ -161,9 +161,8 @@ def test_a_flood_of_sentences_every_request_ends_with_a_final_stage(suite):
         if lag > 0:
             time.sleep(lag)
 
-    def requests():
-        return {e[2]["request"]: e[2]["sentence"] for e in suite.status
-                if e[0] >= t0 and e[1] == "t2a_language" and e[2].get("sentence") in sentences}
+    def requests():  # the language node's request ids since t0 (a superseded one may be in a batch status)
+        return {r for e in suite.status if e[0] >= t0 and e[1] == "t2a_language" for r in status_requests(e[2])}
 
     def unfinished():
         return [r for r in requests() if not any(e[2]["stage"] in FINAL_STAGES for e in suite.of(r))]
@@ -175,8 +174,55 @@ def test_a_flood_of_sentences_every_request_ends_with_a_final_stage(suite):
     assert not unfinished(), {r: stages[r] for r in unfinished()}
     finals = [next(e[2]["stage"] for e in reversed(suite.of(r)) if e[2]["stage"] in FINAL_STAGES) for r in ids]
     assert "superseded" in finals and "done" in finals, finals
-    assert ids[max(ids, key=lambda r: int(r.rsplit("-", 1)[1]))] == sentences[-1]
+    newest = max(ids, key=lambda r: int(r.rsplit("-", 1)[1]))
+    assert {e[2]["sentence"] for e in suite.of(newest) if e[1] == "t2a_language"} == {sentences[-1]}
     print("flood finals: " + ", ".join(f"{k} {finals.count(k)}" for k in FINAL_STAGES))
+
+
+def test_a_burst_of_2000_sentences_every_one_gets_an_id_and_exactly_one_final_status(suite):
+    """2,000 sentences published at once (reliable, 2,000 deep): each gets a request id from the language node,
+    and each id ends with exactly one final status of all the nodes' (the superseded ones in batch statuses)."""
+    n = 2000
+    pub = suite.node.create_publisher(String, "/t2a/sentence", QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=n, reliability=ReliabilityPolicy.RELIABLE))
+    assert suite.spin(lambda: pub.get_subscription_count() > 0, 10)
+    suite.follower.wait_still(timeout=20)
+    t0 = time.monotonic()
+    for i in range(n):
+        pub.publish(String(data=f"a woman raises her arm burst {i}"))
+    took = time.monotonic() - t0
+
+    def ids() -> dict[str, list[tuple[str, str]]]:
+        """request id of the language node (since t0) -> [(node, final stage)] of every node"""
+        out: dict[str, list[tuple[str, str]]] = {}
+        for t, name, v in suite.status:
+            if t < t0:
+                continue
+            reqs = status_requests(v)
+            if name == "t2a_language":
+                for r in reqs:
+                    out.setdefault(r, [])
+            if v.get("stage") in FINAL_STAGES:
+                for r in reqs:
+                    if r in out:
+                        out[r].append((name, v["stage"]))
+        return out
+
+    suite.spin(lambda: len(got := ids()) >= n and all(got.values()), 120)
+    suite.spin(lambda: False, 1.0)  # a second final status would come now
+    got = ids()
+    counters = sorted(int(r.rsplit("-", 1)[1]) for r in got)
+    finals = [len(f) for f in got.values()]
+    print(f"burst: {n} sentences published in {took:.2f} s; {len(got)} request ids; final statuses per id: "
+          + ", ".join(f"{k}: {finals.count(k)} ids" for k in sorted(set(finals)))
+          + "; finals " + ", ".join(f"{k} {sum(f[0][1] == k for f in got.values() if f)}" for k in FINAL_STAGES))
+    assert len(got) == n and counters == list(range(counters[0], counters[0] + n)), \
+        f"{len(got)} ids for {n} sentences"
+    twice = {r: f for r, f in got.items() if len(f) != 1}
+    assert not twice, f"{len(twice)} ids without exactly one final status, e.g. {list(twice.items())[:5]}"
+    last = max(got, key=lambda r: int(r.rsplit("-", 1)[1]))
+    assert got[last] == [("baxter_bridge", "done")], f"the newest sentence was not acted out: {got[last]}"
+    suite.node.destroy_publisher(pub)
 
 
 def test_a_second_bringup_on_the_domain_refuses_and_the_first_keeps_working(suite):

@@ -81,11 +81,11 @@ from baxter_sim.validate import MAX_POINTS, TrajectoryError
 
 from .actions import action_type
 from .convert import trajectory_arrays, trajectory_request
-from .interface import (BRIDGE_NODE, CLOCK_TOPIC, FOLLOW_JOINT_TRAJECTORY_ACTION, JOINT_STATES_TOPIC, SENTENCE_WAIT_S,
-                        TOPIC_QOS, TRAJECTORY_TOPIC, Outcome)
+from .interface import (BRIDGE_NODE, CLOCK_TOPIC, FOLLOW_JOINT_TRAJECTORY_ACTION, JOINT_STATES_TOPIC,
+                        REQUEST_READER_QOS, SENTENCE_WAIT_S, TOPIC_QOS, TRAJECTORY_TOPIC, Outcome)
 from .rostime import seconds, time_msg
 from .run import LatestWork, spin_node
-from .status import SentenceBook, StatusReporter
+from .status import SentenceBook, StatusReporter, SupersededReports
 
 #: s: a trajectory stamped farther ahead than this is rejected
 SCHEDULE_HORIZON = 60.0
@@ -162,8 +162,8 @@ class BridgeNode(Node):
         # trajectories are checked on a thread of their own, the newest first: one that is still waiting
         # when a newer one arrives is superseded (a flood never builds a backlog of checks)
         self.traj_work = LatestWork(self._check_and_execute, self.get_logger(), name="trajectory check")
-        self.create_subscription(JointTrajectory, self.TRAJECTORY_TOPIC, self._on_trajectory,
-                                 TOPIC_QOS[TRAJECTORY_TOPIC])
+        self.superseded = SupersededReports(self.status, before="checked")
+        self.create_subscription(JointTrajectory, self.TRAJECTORY_TOPIC, self._on_trajectory, REQUEST_READER_QOS)
         self._events: queue.SimpleQueue = queue.SimpleQueue()
         self._reporter = threading.Thread(target=self._report_events, name="reporter", daemon=True)
         self._reporter.start()
@@ -233,8 +233,8 @@ class BridgeNode(Node):
     def _on_trajectory(self, msg: JointTrajectory) -> None:
         old = self.traj_work.put(msg)
         if old is not None:
-            why = "superseded by a newer trajectory before it was checked"
-            self.status.report("superseded", f"trajectory {why}", reason=why, **self._request(trajectory_request(old)))
+            request = trajectory_request(old)
+            self.superseded.add(request, self.sentences.sentence(request), trajectory_request(msg))
 
     def _check_and_execute(self, msg: JointTrajectory) -> None:
         # learn the sentence now (waiting at most SENTENCE_WAIT_S): the physics thread's reports only look it up
@@ -332,9 +332,9 @@ class BridgeNode(Node):
             raise SystemExit(1)
 
     def close(self) -> None:
-        work = getattr(self, "traj_work", None)
-        if work is not None:
-            work.close()
+        for part in ("traj_work", "superseded"):
+            if getattr(self, part, None) is not None:
+                getattr(self, part).close()
         runner = getattr(self, "runner", None)
         if runner is not None:
             runner.stop()

@@ -33,10 +33,12 @@ Downstream nodes learn a request's sentence from the language node's statuses
 Actions (:data:`ACTION_TYPES`): the bridge serves :data:`FOLLOW_JOINT_TRAJECTORY_ACTION`, the language
 node :data:`PERFORM_ACTION` (a goal is a sentence; its request id is in its feedback and result).
 
-Every request ends with one of :data:`FINAL_STAGES`: ``done`` (the bridge, with an outcome),
+Every request ends with exactly one of :data:`FINAL_STAGES`: ``done`` (the bridge, with an outcome),
 ``rejected`` (bad input, any node), ``superseded`` (a newer request replaced it in a node's
 one-slot queue before it was worked on) or ``failed`` (a node the request needs is missing:
-no subscriber on the next topic, or no answer within :data:`DOWNSTREAM_TIMEOUT_S`).
+no subscriber on the next topic, or no answer within :data:`DOWNSTREAM_TIMEOUT_S`). Requests that a node's
+one-slot queue drops in a burst are reported together, in batch statuses (stage ``superseded``, their ids in
+:data:`REQUESTS_KEY`, :func:`status_requests`), so that a flood of sentences does not flood the status topic.
 """
 
 from __future__ import annotations
@@ -98,14 +100,20 @@ ACTION_TYPES = {
 #: the data topics (sentence, pose sequence, skeleton, trajectory) and the bridge's joint-state
 #: and clock writers: reliable, keep the last 10 (rclpy's default profile)
 RELIABLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
-#: the readers of requests (the language node's sentences, the retarget node's pose sequences):
-#: reliable, 100 deep. The work runs off the executor (t2a_ros.run.LatestWork), so each reader takes a
-#: message at once and the queue only holds what arrives while the executor is briefly busy; 10 deep, a loaded machine
-#: dropped sentences of a flood before the node saw them, with no status
-REQUEST_READER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+#: the readers of requests (the language node's sentences, the retarget node's pose sequences, the bridge's
+#: trajectories): reliable, keep all. A reader that keeps all never drops a message it has not taken: when its
+#: queue is full DDS holds the writer back (the samples are resent), so a burst of any size reaches the node and
+#: every sentence gets an id. The work runs off the executor (t2a_ros.run.LatestWork), so each reader takes a
+#: message at once. (100 deep, keep last: 114 of a burst of 2,000 sentences got an id, the others vanished)
+REQUEST_READER_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
 #: statuses: reliable, a deeper queue (several nodes report per request), volatile
 STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
+#: the nodes' own status readers (answers from downstream, sentences of requests): reliable, 1,000 deep, so a
+#: burst of statuses does not push out the one answer a node waits for (50 deep, the language node missed
+#: t2a_retarget's answer in a flood and reported a request failed that had already ended)
+STATUS_READER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.VOLATILE)
 #: a reader of the latest joint state (the retarget node); best effort accepts both reliable
 #: and best-effort joint-state writers
 JOINT_STATES_LATEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
@@ -188,6 +196,9 @@ SENTENCE_KEY = "sentence"
 STAGE_KEY = "stage"
 REASON_KEY = "reason"
 TRAJECTORY_KEY = "trajectory"  #: the bridge's id of the trajectory
+#: a batch status (several requests superseded at once, :func:`status_requests`): their ids, comma-separated;
+#: its ``request`` and ``sentence`` are empty
+REQUESTS_KEY = "requests"
 OUTCOME_KEY = "outcome"
 #: statuses and log lines carry the first this many characters of a sentence
 SENTENCE_SHOWN = 200
@@ -203,6 +214,14 @@ SENTENCE_WAIT_S = 0.3
 #: s: how long the bring-up looks for suite nodes already on the domain before it starts its own
 #: (2 s missed a running suite once in a loaded CI run: discovery of its participants took longer)
 NAME_CHECK_S = 4.0
+
+
+def status_requests(values: dict) -> list[str]:
+    """The request ids a status is about: its ``request``, or the ids of a batch status (:data:`REQUESTS_KEY`)."""
+    if values.get(REQUEST_KEY):
+        return [values[REQUEST_KEY]]
+    batch = values.get(REQUESTS_KEY, "")
+    return [r for r in batch.split(",") if r]
 
 
 def request_tag(request: str) -> str:

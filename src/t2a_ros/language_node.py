@@ -13,11 +13,12 @@ Unix ms, hexadecimal, and a counter from 1; :mod:`t2a_ros.interface`), carried i
 statuses and in its pose sequence (third ``layout.dim``, label ``request:<id>``).
 
 Load: the generation runs on a thread of its own (:class:`t2a_ros.run.LatestWork`), so the
-executor takes every sentence at once even while a generation runs (its queue,
-:data:`t2a_ros.interface.REQUEST_READER_QOS`, 100 deep, only bridges a busy moment); the node
-keeps one pending sentence and a newer one replaces it (the older is reported
-``superseded``), so a flood never builds a backlog of robot motion: the newest sentence wins,
-and every sentence received ends with a status.
+executor takes every sentence at once even while a generation runs (its reader,
+:data:`t2a_ros.interface.REQUEST_READER_QOS`, keeps all, so DDS holds a burst back instead of
+dropping it); the node keeps one pending sentence and a newer one replaces it (the older is
+reported ``superseded``, in batches when many are: :class:`t2a_ros.status.SupersededReports`),
+so a flood never builds a backlog of robot motion: the newest sentence wins, and every sentence
+received ends with exactly one final status.
 
 With the generated ``t2a_interfaces`` (``t2a-build-interfaces``) it also serves ``/t2a/perform``
 (t2a_interfaces/action/Perform, :mod:`t2a_ros.perform_action`): a goal's sentence becomes a request like a
@@ -50,11 +51,11 @@ from t2a_model.pose import BONES, pose_to_joints
 from t2a_model.request import mostly_unfamiliar
 from t2a_ros.actions import action_type
 from t2a_ros.convert import pose_sequence_to_msg
-from t2a_ros.interface import (DOWNSTREAM_TIMEOUT_S, LANGUAGE_NODE, PERFORM_ACTION, POSE_TOPIC, RELIABLE_QOS,
-                               REQUEST_KEY, REQUEST_READER_QOS, RETARGET_NODE, SENTENCE_TOPIC, SKELETON_TOPIC,
-                               STATUS_QOS, STATUS_TOPIC)
+from t2a_ros.interface import (BRIDGE_NODE, DOWNSTREAM_TIMEOUT_S, LANGUAGE_NODE, PERFORM_ACTION, POSE_TOPIC,
+                               RELIABLE_QOS, REQUEST_READER_QOS, RETARGET_NODE, SENTENCE_TOPIC, SKELETON_TOPIC,
+                               STATUS_READER_QOS, STATUS_TOPIC, status_requests)
 from t2a_ros.run import LatestWork, spin_node, subscribes
-from t2a_ros.status import StatusReporter, status_values
+from t2a_ros.status import StatusReporter, SupersededReports, status_values
 
 FPS = 10.0
 SKELETON_SCALE = 0.3  #: metres per dataset unit for the RViz skeleton (bone 0.9 -> 0.27 m)
@@ -133,8 +134,9 @@ class LanguageNode(Node):
         self.animation: np.ndarray | None = None  # (T, S, 8, 3) joints being drawn
         self.frame = 0
         self.work = LatestWork(self.process, self.get_logger(), name="generation")
+        self.superseded = SupersededReports(self.status, before="generated")
         self.create_subscription(String, SENTENCE_TOPIC, self.on_sentence, REQUEST_READER_QOS)
-        self.create_subscription(DiagnosticStatus, STATUS_TOPIC, self.on_status, STATUS_QOS)
+        self.create_subscription(DiagnosticStatus, STATUS_TOPIC, self.on_status, STATUS_READER_QOS)
         self.create_timer(0.5, self.check_downstream)
         self.create_timer(1.0 / FPS, self.animate)
         # t2a_interfaces/action/Perform (t2a_ros.perform_action): a goal is a sentence, made a request by submit()
@@ -178,23 +180,24 @@ class LanguageNode(Node):
 
     def submit(self, sentence: str, seed: int | None = None) -> str:
         """Make ``sentence`` a request (a message on the sentence topic, or a Perform goal with its own
-        ``seed``, None: the ``seed`` parameter's rule); returns its id."""
+        ``seed``, None: the ``seed`` parameter's rule); returns its id. Kept short: in a burst the executor
+        takes sentences one after another; the superseded ones are reported in batches, off the executor."""
         with self._lock:
             self._received += 1
             request = f"{self._start_id}-{self._received}"
         old = self.work.put((request, sentence, seed))
         if old is not None:
-            self.status.report("superseded", f"superseded by request {request} before it was generated",
-                               request=old[0], sentence=old[1], reason=f"superseded by request {request}")
+            self.superseded.add(old[0], old[1], request)
         return request
 
     def on_status(self, msg: DiagnosticStatus) -> None:
-        """Any status of t2a_retarget about a request is its answer."""
-        if msg.name != RETARGET_NODE:
+        """Any status of a downstream node (t2a_retarget, or the bridge) about a request is its answer."""
+        if msg.name not in (RETARGET_NODE, BRIDGE_NODE):
             return
-        request = status_values(msg).get(REQUEST_KEY, "")
+        requests = status_requests(status_values(msg))
         with self._lock:
-            self.awaiting.pop(request, None)
+            for request in requests:
+                self.awaiting.pop(request, None)
 
     def check_downstream(self) -> None:
         now = time.monotonic()
@@ -211,12 +214,9 @@ class LanguageNode(Node):
         return subscribes(self, RETARGET_NODE, POSE_TOPIC)
 
     def close(self) -> None:
-        perform = getattr(self, "perform", None)
-        if perform is not None:
-            perform.close()
-        work = getattr(self, "work", None)
-        if work is not None:
-            work.close()
+        for part in ("perform", "work", "superseded"):
+            if getattr(self, part, None) is not None:
+                getattr(self, part).close()
 
     def process(self, item: tuple[str, str, int | None]) -> None:
         """Generate the action of one request (the work thread): (request id, sentence, a Perform goal's

@@ -33,8 +33,8 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from .interface import (BRIDGE_NODE, FINAL_STAGES, JOINT_STATES_LATEST_QOS, JOINT_STATES_TOPIC, OUTCOME_KEY,
-                        PERFORM_ACTION, REASON_KEY, RELIABLE_QOS, REQUEST_KEY, RETARGET_NODE, STAGE_KEY, STATUS_QOS,
-                        STATUS_TOPIC, TRAJECTORY_TOPIC, Outcome, Stage)
+                        PERFORM_ACTION, REASON_KEY, RELIABLE_QOS, RETARGET_NODE, STAGE_KEY, STATUS_READER_QOS,
+                        STATUS_TOPIC, TRAJECTORY_TOPIC, Outcome, Stage, status_requests)
 from .rostime import duration_msg
 from .status import status_values
 
@@ -74,7 +74,7 @@ class PerformServer:
 
         limits = joint_limits()
         self._range = {n: (lo, hi) for n, lo, hi in zip(limits.names, limits.lower, limits.upper)}
-        node.create_subscription(DiagnosticStatus, STATUS_TOPIC, self._on_status, STATUS_QOS)
+        node.create_subscription(DiagnosticStatus, STATUS_TOPIC, self._on_status, STATUS_READER_QOS)
         node.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_state, JOINT_STATES_LATEST_QOS)
         self._hold_pub = node.create_publisher(JointTrajectory, TRAJECTORY_TOPIC, RELIABLE_QOS)
         node.create_timer(FEEDBACK_PERIOD_S, self._on_timer)
@@ -111,7 +111,10 @@ class PerformServer:
 
     def _on_status(self, msg: DiagnosticStatus) -> None:
         v = status_values(msg)
-        g = self._goals.get(v.get(REQUEST_KEY, ""))
+        for request in status_requests(v):  # its own, or the requests of a batch status (superseded together)
+            self._on_request_status(msg, self._goals.get(request), v)
+
+    def _on_request_status(self, msg: DiagnosticStatus, g: "_Goal | None", v: dict) -> None:
         if g is None or g.done.done():
             return
         stage = v.get(STAGE_KEY, "")

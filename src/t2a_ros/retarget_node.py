@@ -39,7 +39,7 @@ from t2a_ros.convert import msg_to_pose_sequence, pose_sequence_request, traject
 from t2a_ros.interface import (BRIDGE_NODE, JOINT_STATES_LATEST_QOS, JOINT_STATES_TOPIC, POSE_TOPIC, RELIABLE_QOS,
                                REQUEST_READER_QOS, RETARGET_NODE, SENTENCE_WAIT_S, TRAJECTORY_TOPIC)
 from t2a_ros.run import LatestWork, spin_node, subscribes
-from t2a_ros.status import SentenceBook, StatusReporter
+from t2a_ros.status import SentenceBook, StatusReporter, SupersededReports
 
 _DETOUR = ": the straight path from the start collides)"
 #: the "retargeted" status message's note on how the trajectory leaves the robot's state
@@ -85,6 +85,7 @@ class RetargetNode(Node):
         # the retargeting runs on a thread of its own: the executor goes on reading joint states,
         # statuses and newer pose sequences meanwhile
         self.work = LatestWork(self.on_pose_sequence, self.get_logger(), name="retargeting")
+        self.superseded = SupersededReports(self.status, before="retargeted")
         self.sentences = SentenceBook(self)
         # said before the readers exist, which make the bring-up count the node as up: its log shows it by then
         self.get_logger().info(f"ready: {POSE_TOPIC} -> {TRAJECTORY_TOPIC}")
@@ -118,15 +119,13 @@ class RetargetNode(Node):
     def on_pose_message(self, msg: Float32MultiArray) -> None:
         old = self.work.put(msg)
         if old is not None:
-            request, new = pose_sequence_request(old), pose_sequence_request(msg)
-            why = f"superseded by {f'request {new}' if new else 'a newer pose sequence'} before it was retargeted"
-            self.status.report("superseded", why, request=request, sentence=self.sentences.sentence(request),
-                               reason=why)
+            request = pose_sequence_request(old)
+            self.superseded.add(request, self.sentences.sentence(request), pose_sequence_request(msg))
 
     def close(self) -> None:
-        work = getattr(self, "work", None)
-        if work is not None:
-            work.close()
+        for part in ("work", "superseded"):
+            if getattr(self, part, None) is not None:
+                getattr(self, part).close()
 
     def bridge_running(self) -> bool:
         """A baxter_bridge subscribes to the trajectory topic (by name, in the ROS graph)."""

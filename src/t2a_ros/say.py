@@ -44,7 +44,7 @@ import numpy as np
 from t2a_ros.interface import (BRIDGE_NODE, FINAL_STAGES, JOINT_STATES_FOLLOW_QOS, JOINT_STATES_TOPIC, LANGUAGE_NODE,
                                OUTCOME_KEY, PERFORM_ACTION, POSE_TOPIC, REASON_KEY, RELIABLE_QOS, REQUEST_KEY, RETARGET_NODE,
                                SENTENCE_KEY, SENTENCE_SHOWN, SENTENCE_TOPIC, STAGE_KEY, STATUS_QOS, STATUS_TOPIC,
-                               SUITE_NODES, TRAJECTORY_KEY, TRAJECTORY_TOPIC)
+                               SUITE_NODES, TRAJECTORY_KEY, TRAJECTORY_TOPIC, status_requests)
 from t2a_ros.interface import Outcome as BridgeOutcome  # this module's Outcome is a sentence's
 from t2a_ros.bringup import GRAPH_ENV, suite_env
 from t2a_ros.rostime import seconds
@@ -408,7 +408,7 @@ class SentenceFollower:
                     o.request = ev.values[REQUEST_KEY]
             if o.request:
                 for ev in o.events[taken:]:
-                    if ev.values.get(REQUEST_KEY) == o.request:
+                    if o.request in status_requests(ev.values):  # its own status, or a batch naming it
                         held.append(ev)
                 taken = len(o.events)
             now = time.monotonic()

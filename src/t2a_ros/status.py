@@ -13,14 +13,16 @@ message, put the sentence into their statuses: it reads the language node's stat
 from __future__ import annotations
 
 import threading
+import time
 from collections import OrderedDict
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rclpy.node import Node
 
 # STATUS_QOS is also imported from here by the tests' status readers
-from t2a_ros.interface import (LANGUAGE_NODE, OUTCOME_KEY, OUTCOMES, REASON_KEY, REQUEST_KEY, SENTENCE_KEY,
-                               SENTENCE_SHOWN, STAGE_KEY, STAGES, STATUS_QOS, STATUS_TOPIC, Stage)
+from t2a_ros.interface import (LANGUAGE_NODE, OUTCOME_KEY, OUTCOMES, REASON_KEY, REQUEST_KEY, REQUESTS_KEY,
+                               SENTENCE_KEY, SENTENCE_SHOWN, STAGE_KEY, STAGES, STATUS_QOS, STATUS_READER_QOS,
+                               STATUS_TOPIC, Stage)
 
 #: stages reported at WARN unless a level is given
 _WARN_STAGES = (Stage.SUPERSEDED,)
@@ -69,6 +71,69 @@ class StatusReporter:
         return msg
 
 
+class SupersededReports:
+    """Reports the requests a node's one-slot queue dropped, off the executor, in batches.
+
+    :meth:`add` (any thread, cheap) notes a superseded request; a thread of its own publishes them at most
+    every :attr:`PERIOD` s: one ordinary status when one is waiting, else one batch status per
+    :attr:`BATCH` ids (stage ``superseded``, the ids in ``requests``, one log line), so that a burst of
+    2,000 sentences costs a few statuses instead of 2,000 (which pushed other nodes' statuses out of
+    their readers' queues).
+    """
+
+    PERIOD = 0.05  #: s
+    BATCH = 500  #: most ids in one batch status
+
+    def __init__(self, reporter: StatusReporter, before: str):
+        self._reporter, self._before = reporter, before  #: "before it was <before>"
+        self._cond = threading.Condition()
+        self._waiting: list[tuple[str, str, str]] = []  # (request, sentence, newer request)
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, name="superseded reports", daemon=True)
+        self._thread.start()
+
+    def add(self, request: str, sentence: str, newer: str) -> None:
+        with self._cond:
+            self._waiting.append((request, sentence, newer))
+            self._cond.notify()
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._waiting or self._stop)
+                items, self._waiting = self._waiting, []
+                stop = self._stop
+            try:
+                self._publish(items)
+            except Exception as exc:  # a reporting problem must not stop the reports
+                self._reporter._node.get_logger().error(f"could not report superseded requests: {exc!r}")
+            if stop:
+                return
+            time.sleep(self.PERIOD)
+
+    def _publish(self, items: list[tuple[str, str, str]]) -> None:
+        if len(items) == 1:
+            request, sentence, newer = items[0]
+            why = f"superseded by {f'request {newer}' if newer else 'a newer one'}"
+            self._reporter.report("superseded", f"{why} before it was {self._before}", request=request,
+                                  sentence=sentence, reason=why)
+            return
+        for k in range(0, len(items), self.BATCH):
+            part = items[k:k + self.BATCH]
+            newer = part[-1][2]
+            why = f"superseded by newer requests (the last, {newer})" if newer else "superseded by newer ones"
+            self._reporter.report("superseded", f"{len(part)} requests, {part[0][0]} to {part[-1][0]}, {why} "
+                                  f"before they were {self._before}", reason=why, count=len(part),
+                                  **{REQUESTS_KEY: ",".join(r for r, _, _ in part)})
+
+    def close(self, timeout: float = 5.0) -> None:
+        """Publish what is waiting, then stop."""
+        with self._cond:
+            self._stop = True
+            self._cond.notify()
+        self._thread.join(timeout)
+
+
 def status_values(msg: DiagnosticStatus) -> dict[str, str]:
     """A status message's key/value pairs as a dict."""
     return {kv.key: kv.value for kv in msg.values}
@@ -90,7 +155,7 @@ class SentenceBook:
     def __init__(self, node: Node, topic: str = STATUS_TOPIC):
         self._cond = threading.Condition()
         self._book: OrderedDict[str, str] = OrderedDict()
-        node.create_subscription(DiagnosticStatus, topic, self._on_status, STATUS_QOS)
+        node.create_subscription(DiagnosticStatus, topic, self._on_status, STATUS_READER_QOS)
 
     def _on_status(self, msg: DiagnosticStatus) -> None:
         v = status_values(msg)
