@@ -13,7 +13,8 @@ from baxter_sim.robot import ARM_JOINTS, joint_limits
 from baxter_sim.poses import resolve_pose
 from baxter_sim.runner import RealTimeRunner
 from baxter_sim.safety import DEFAULT_TOLERANCES, PATH_RESOLUTION
-from baxter_sim.sim import BaxterSim, _Plan
+from baxter_sim.executor import Plan
+from baxter_sim.sim import BaxterSim
 from baxter_sim.trajectory import Trajectory
 from baxter_sim.validate import TrajectoryError, validate_trajectory
 from motions import random_trajectory
@@ -101,7 +102,7 @@ def test_invalid_trajectory_changes_nothing(fresh):
 def test_cubic_hermite_hits_knots_and_velocities():
     q = np.array([[0.0], [1.0], [0.5]])
     v = np.array([[0.0], [2.0], [0.0]])
-    pl = _Plan(1, None, np.array([0]), np.array([0.0, 1.0, 2.0]), q, v)
+    pl = Plan(1, None, np.array([0]), np.array([0.0, 1.0, 2.0]), q, v)
     for t, qq, vv in [(0.0, 0.0, 0.0), (1.0, 1.0, 2.0), (2.0, 0.5, 0.0)]:
         a, b = pl.sample(t)
         assert a[0] == pytest.approx(qq) and b[0] == pytest.approx(vv)
@@ -110,7 +111,7 @@ def test_cubic_hermite_hits_knots_and_velocities():
     for t in (0.3, 1.4):
         num = (pl.sample(t + eps)[0] - pl.sample(t - eps)[0]) / (2 * eps)
         assert pl.sample(t)[1][0] == pytest.approx(num[0], rel=1e-5)
-    linear = _Plan(1, None, np.array([0]), np.array([0.0, 2.0]), np.array([[0.0], [1.0]]), None)
+    linear = Plan(1, None, np.array([0]), np.array([0.0, 2.0]), np.array([[0.0], [1.0]]), None)
     assert linear.sample(0.5)[0][0] == pytest.approx(0.25) and linear.sample(0.5)[1][0] == pytest.approx(0.5)
     assert linear.sample(5.0)[1][0] == 0.0  # held at the end
 

@@ -62,7 +62,7 @@ from t2a_model.pose import POSE_DIM, normalize_pose
 from .collision import DEFAULT_MARGIN, SelfCollision
 from .ik import BoneIK, IKConfig
 from .robot import ARM_JOINTS, Baxter, load_baxter
-from .timescale import hermite_positions, rest_to_rest, scale_segments
+from .timescale import DEFAULT_ACCELERATION, hermite_positions, rest_to_rest, scale_segments
 from .trajectory import Trajectory
 from .validate import MAX_FRAMES
 
@@ -94,7 +94,6 @@ def check_limits(velocity_safety, acceleration_limit) -> tuple[float, np.ndarray
 #: the default limits (RetargetConfig); the whole-clip smoothing weighs joint velocities and accelerations by these,
 #: whatever limits the timing uses, so that a stricter limit stretches the time and leaves the path alone
 DEFAULT_VELOCITY_SAFETY = 0.9
-DEFAULT_ACCELERATION = 4.0  #: rad/s^2
 
 
 @dataclass

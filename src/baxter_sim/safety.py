@@ -1,9 +1,10 @@
 """A controller's safety layer, the parts that do not need the running simulation: how far
 a first point may jump (:data:`JUMP_TOLERANCE`), tracking tolerances (:class:`Tolerances`,
-like joint_trajectory_controller's path and goal tolerances) and the self-collision check
-of a path (:class:`PathChecker`, the retargeter's mesh checker).
+like joint_trajectory_controller's path and goal tolerances), the self-collision check
+of a path (:class:`PathChecker`, the retargeter's mesh checker) and :func:`check_motion`, which
+checks a trajectory against the robot's state with them before it runs.
 :meth:`baxter_sim.sim.BaxterSim.check_motion` and :meth:`~baxter_sim.sim.BaxterSim.execute`
-apply them. No pybullet.
+(:mod:`baxter_sim.executor`) apply them. No pybullet.
 
 Units: rad (m for the fingers), seconds.
 """
@@ -11,8 +12,9 @@ Units: rad (m for the fingers), seconds.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -181,3 +183,51 @@ class PathChecker:
             if pair:
                 return (float(ts[i]), pair[0]), i + 1
         return None, len(ts)
+
+
+def check_motion(traj, idx: np.ndarray, refs: np.ndarray, vlim: np.ndarray, knots: Callable | None,
+                 q_des: np.ndarray, path_checker: Callable[[], PathChecker] | None) -> dict:
+    """What a controller's safety layer checks against the robot's state before it runs a
+    (validated) trajectory from now; raises :class:`TrajectoryError` naming the problem.
+
+    * The move to the first point: no joint may be farther from where it is than its velocity
+      limit ``vlim`` (J,) covers in the first point's ``time_from_start``, plus :data:`JUMP_TOLERANCE`.
+      "Where it is" is any row of ``refs`` (R, J): setpoints of the last :data:`START_STATE_AGE` s,
+      the measured position and, last, the current setpoint (a plan from a joint state that old passes).
+    * ``path_checker`` (None: no collision check): the path as it will run, ``knots()`` -> (times,
+      positions, velocities or None) of the trajectory's joints ``idx``, the others held at ``q_des``,
+      must stay clear of self-collision (points :data:`PATH_RESOLUTION` rad apart).
+
+    Returns ``{"path_points": points checked, "check_ms": time taken}``.
+    """
+    t_start = time.perf_counter()
+    t0 = float(traj.times[0])
+    allowed = vlim * t0 + JUMP_TOLERANCE
+    dist = np.abs(traj.positions[0] - refs)
+    if not np.any(np.all(dist <= allowed, axis=1)):
+        j = int(np.argmax(dist[-1] - allowed))
+        name = traj.joint_names[j]
+        unit = "m" if "finger" in name else "rad"
+        raise TrajectoryError(
+            f"the first point is a jump: {name} at {traj.positions[0][j]:.4g} is {dist[-1][j]:.4g} {unit} from "
+            f"where it is ({refs[-1][j]:.4g}), more than its velocity limit {vlim[j]:.4g} {unit}/s covers in "
+            f"{t0:.4g} s plus {JUMP_TOLERANCE:g} {unit} (limit {allowed[j]:.4g} {unit})")
+    checked = 0
+    if path_checker is not None:
+        t_rel, q, v = knots()
+        Q = np.tile(q_des, (len(q), 1))
+        Q[:, idx] = q
+        V = None
+        if v is not None:
+            V = np.zeros_like(Q)
+            V[:, idx] = v
+        checker = path_checker()
+        hit, checked = checker.first_collision(t_rel, Q, V)
+        if hit is not None:
+            t_hit, (a, b) = hit
+            now = checker.in_collision(Q[0])
+            raise TrajectoryError(
+                f"the path collides: {a} with {b} at t={t_hit:.3f} s"
+                + (f" (the robot is in self-collision now, {now[0][0]} with {now[0][1]}: turn the collision "
+                   "check off to move it out)" if now else ""))
+    return {"path_points": checked, "check_ms": (time.perf_counter() - t_start) * 1e3}

@@ -13,12 +13,10 @@ joint_trajectory_controller. No ROS.
   0.6 rad. The simulator therefore adds the gravity torque g(q) (pybullet's inverse
   dynamics) as a feedforward on top of the motors; the motors' own torque stays limited to
   the URDF effort. ``gravity_compensation=False`` turns it off.
-* Trajectories: cubic Hermite interpolation between points when velocities are given,
-  linear otherwise; the first segment starts from the current setpoint (position and
-  velocity), so a new trajectory replaces a running one without a jump; a first point at
-  ``time_from_start`` 0 is taken as is (as the controller does), or replaced by the current
-  setpoint with ``from_setpoint`` (the bridge, after :meth:`BaxterSim.check_motion`). Joints not named in a
-  trajectory hold their setpoint. The last point is held when the trajectory ends.
+* Trajectories run in :class:`baxter_sim.executor.TrajectoryExecutor` (joint_trajectory_controller's
+  semantics: Hermite or linear between points, a smooth hand-over from the current setpoint and
+  velocity within the limits, tolerances); ``from_setpoint`` (the bridge, after
+  :meth:`BaxterSim.check_motion`) replaces a first point at ``time_from_start`` 0 by the current setpoint.
 * :func:`baxter_sim.validate.validate_trajectory` checks a trajectory before anything
   moves; it raises :class:`~baxter_sim.validate.TrajectoryError` (a ``ValueError``) naming
   the problem.
@@ -29,81 +27,39 @@ joint_trajectory_controller. No ROS.
   :class:`~baxter_sim.safety.Tolerances` abort a trajectory that is not tracked (like JTC's
   path and goal tolerances), and the robot then holds where it is.
 * Elsewhere: named start poses in :mod:`baxter_sim.poses`, real-time pacing in a thread in
-  :mod:`baxter_sim.runner`.
+  :mod:`baxter_sim.runner`, pybullet's self-contact report (for benches and tests) in
+  :mod:`baxter_sim.contacts`.
 
 Units: rad, rad/s, N m for the revolute joints; m, m/s, N for the fingers; seconds.
 """
 
 from __future__ import annotations
 
-import collections
-import itertools
-import math
 import threading
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
+from .contacts import SelfContact, SelfContactReport
+from .executor import TrajectoryEvent, TrajectoryExecutor
 from .native import captured_stdout
 from .native import pybullet as p
 from .poses import resolve_pose
 from .robot import joint_limits
-from .safety import JUMP_TOLERANCE, START_STATE_AGE, START_STATE_EVERY, JointTolerances, PathChecker, Tolerances
-from .timescale import hermite, hermite_rates
+from .safety import PathChecker, Tolerances
+from .safety import check_motion as _check_motion
 from .trajectory import Trajectory
 from .urdf import resolved_urdf_path
-from .validate import TrajectoryError, has_velocities, validate_trajectory, velocity_limits
+from .validate import has_velocities, validate_trajectory, velocity_limits
+
+__all__ = ["BaxterSim", "JointState", "SelfContact", "TrajectoryEvent"]
 
 DEFAULT_TIME_STEP = 1.0 / 1000.0  # s
 #: pybullet position-motor gains (its ``positionGain`` / ``velocityGain``), tuned for tracking.
 POSITION_GAIN = 0.5
 VELOCITY_GAIN = 1.0
 GRAVITY = 9.81  # m/s^2
-
-
-# --------------------------------------------------------------------------- interpolation
-
-
-@dataclass
-class _Plan:
-    """A validated trajectory anchored in sim time, with the start state as its knot 0."""
-
-    id: int
-    traj: Trajectory
-    idx: np.ndarray  #: indices into the simulator's 19 joints
-    t: np.ndarray  #: (K,) absolute sim times of the knots, s
-    q: np.ndarray  #: (K, J)
-    v: np.ndarray | None  #: (K, J) or None: linear
-    tol: "Tolerances | None" = None  #: None: not checked
-    lim: "JointTolerances | None" = None  #: tol for this trajectory's joints (made on the first check)
-    sq_err: float = 0.0
-    n_err: int = 0
-    max_err: float = 0.0
-
-    @property
-    def t_end(self) -> float:
-        return float(self.t[-1])
-
-    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """Setpoint position and velocity at sim time ``t`` (held at the ends)."""
-        if t <= self.t[0]:
-            return self.q[0], (self.v[0] if self.v is not None else np.zeros(self.q.shape[1]))
-        if t >= self.t[-1]:
-            return self.q[-1], np.zeros(self.q.shape[1])
-        k = int(np.searchsorted(self.t, t, side="right")) - 1
-        t0, t1 = self.t[k], self.t[k + 1]
-        h = t1 - t0
-        s = (t - t0) / h
-        q0, q1 = self.q[k], self.q[k + 1]
-        if self.v is None:  # linear
-            return q0 + s * (q1 - q0), (q1 - q0) / h
-        ends = (q0, q1, self.v[k], self.v[k + 1], h, s)
-        return hermite(*ends), hermite_rates(*ends)[0]
-
-
-# --------------------------------------------------------------------------- the simulator
 
 
 @dataclass
@@ -115,24 +71,6 @@ class JointState:
     position: np.ndarray  #: rad or m
     velocity: np.ndarray  #: rad/s or m/s
     effort: np.ndarray  #: N m or N: motor torque plus gravity compensation
-
-
-@dataclass
-class TrajectoryEvent:
-    """A change in a trajectory's execution: ``kind`` is started, done, preempted or aborted
-    (a tolerance exceeded: ``info["reason"]`` says which, joint and error)."""
-
-    id: int
-    kind: str
-    time: float  #: sim time, s
-    info: dict = field(default_factory=dict)  #: for done/preempted: rms_error, max_error (rad), ...
-
-
-@dataclass(frozen=True)
-class SelfContact:
-    link_a: str
-    link_b: str
-    distance: float  #: m, <= 0 (penetration)
 
 
 class BaxterSim:
@@ -165,12 +103,8 @@ class BaxterSim:
         c = self._client
         p.setTimeStep(self.time_step, physicsClientId=c)
         p.setGravity(0, 0, -GRAVITY if gravity else 0.0, physicsClientId=c)
-        by_name = {}
-        self._link_names = {-1: p.getBodyInfo(self.robot, physicsClientId=c)[0].decode()}
-        for j in range(p.getNumJoints(self.robot, physicsClientId=c)):
-            info = p.getJointInfo(self.robot, j, physicsClientId=c)
-            by_name[info[1].decode()] = j
-            self._link_names[j] = info[12].decode()
+        by_name = {p.getJointInfo(self.robot, j, physicsClientId=c)[1].decode(): j
+                   for j in range(p.getNumJoints(self.robot, physicsClientId=c))}
         self._bullet_idx = [by_name[n] for n in self.joint_names]
         self._effort = self.limits.effort.astype(float).copy()
         self._max_vel = velocity_limits(self.limits)
@@ -183,23 +117,15 @@ class BaxterSim:
             # maxVelocity is stored in the motor and kept by later array commands
             p.setJointMotorControl2(self.robot, j, p.POSITION_CONTROL, targetPosition=q0[k], force=self._effort[k],
                                     maxVelocity=self._max_vel[k], physicsClientId=c)
-        self._q_des = q0.copy()
-        self._v_des = np.zeros(n)
+        self.executor = TrajectoryExecutor(self.limits, q0, self._max_vel, self.time_step)
         self._q = q0.copy()
         self._v = np.zeros(n)
         self._tau_motor = np.zeros(n)
         self._tau_ff = np.zeros(n)
         self._steps = 0
-        self._plan: _Plan | None = None
-        #: (start time, trajectory, id, tolerances, from_setpoint) of a trajectory waiting to start
-        self._pending: tuple[float, Trajectory, int, Tolerances | None, bool] | None = None
-        self._ids = itertools.count(1)
-        self._events: list[TrajectoryEvent] = []
-        self._record_every = max(1, int(round(START_STATE_EVERY / self.time_step)))
-        #: setpoints of the last START_STATE_AGE s, every START_STATE_EVERY s (see check_motion)
-        self._recent = collections.deque(maxlen=int(round(START_STATE_AGE / START_STATE_EVERY)))
         self._path_checker: PathChecker | None = None
-        self._contact_pairs = set(self._contact_candidates())
+        #: pybullet's self-contact report (benches, tests): its pairs are found on first use
+        self.contacts = SelfContactReport(c, self.robot, self._bullet_idx, self.limits)
         self._read()
 
     # -- lifecycle
@@ -246,87 +172,7 @@ class BaxterSim:
         traj = self.validate(traj.joint_names, traj.positions, traj.velocities if has_velocities(traj) else None,
                              traj.times, traj.info)
         with self.lock:
-            tid = next(self._ids)
-            if self._pending is not None:
-                self._events.append(TrajectoryEvent(self._pending[2], "preempted", self.time, {"before_start": True}))
-                self._pending = None
-            if start_time is None or start_time <= self.time + 1e-12:
-                self._start(traj, tid, self.time, tolerances, from_setpoint)
-            else:
-                self._pending = (float(start_time), traj, tid, tolerances, from_setpoint)
-            return tid
-
-    def _knots(self, traj: Trajectory, idx: np.ndarray, q_des: np.ndarray, v_des: np.ndarray,
-               from_setpoint: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """(times from now (K,), positions (K, J), velocities (K, J) or None) of the curve the
-        trajectory makes from the setpoint ``q_des``, ``v_des`` (all joints)."""
-        t_rel = traj.times
-        q, v = traj.positions, (traj.velocities if has_velocities(traj) else None)
-        if t_rel[0] > 0:  # a first segment from the current setpoint
-            t_rel = np.concatenate([[0.0], t_rel])
-            q = np.vstack([q_des[idx], q])
-            if v is not None:
-                v = np.vstack([v_des[idx], v])
-        elif from_setpoint:
-            q = np.vstack([q_des[idx], q[1:]])
-            if v is not None:
-                v = np.vstack([v_des[idx], v[1:]])
-        return t_rel, q, v
-
-    def _start(self, traj: Trajectory, tid: int, t_now: float, tolerances: Tolerances | None = None,
-               from_setpoint: bool = False) -> None:
-        idx = np.array([self.limits.index(n) for n in traj.joint_names])
-        if self._plan is not None:
-            self._finish("preempted")
-            # joints of the old trajectory that the new one leaves out hold their setpoint
-            others = np.setdiff1d(np.arange(len(self._v_des)), idx)
-            self._v_des[others] = 0.0
-        t_rel, q, v = self._knots(traj, idx, self._q_des, self._v_des, from_setpoint)
-        self._plan = _Plan(tid, traj, idx, t_now + t_rel, q, v, tolerances)
-        self._events.append(TrajectoryEvent(tid, "started", t_now, {"duration": float(traj.times[-1]),
-                                                                     "points": len(traj)}))
-
-    def _finish(self, kind: str, reason: str = "", tolerance: str = "") -> None:
-        pl = self._plan
-        rms = math.sqrt(pl.sq_err / pl.n_err) if pl.n_err else 0.0
-        err_now = np.abs(self._q[pl.idx] - pl.q[-1])
-        self._events.append(TrajectoryEvent(pl.id, kind, self.time, {
-            "rms_error": rms, "max_error": pl.max_err,
-            "goal_error": float(err_now.max()),
-            "joint_names": pl.traj.joint_names,
-        } | ({"reason": reason} if reason else {}) | ({"tolerance": tolerance} if tolerance else {})))
-        self._plan = None
-
-    def _abort(self, reason: str, tolerance: str = "") -> None:
-        """End the running trajectory as aborted (``tolerance``: "path" or "goal", the one exceeded);
-        its joints hold where they are (no jump)."""
-        idx = self._plan.idx
-        self._finish("aborted", reason, tolerance)
-        self._q_des[idx] = self._q[idx]
-        self._v_des[idx] = 0.0
-
-    def _check_tolerances(self, pl: _Plan) -> None:
-        """After a step: abort ``pl`` past a tolerance, end it as done at its goal."""
-        tol, t = pl.tol, self.time
-        if tol is not None and pl.lim is None:
-            pl.lim = tol.for_joints(pl.traj.joint_names)
-        i = pl.idx
-        if tol is not None and t < pl.t_end - 1e-12:
-            why = pl.lim.path_violation(self._q[i], self._q_des[i], self._v[i], self._v_des[i], t - pl.t[0])
-            if why:
-                self._abort(why, "path")
-            return
-        if t < pl.t_end - 1e-12:
-            return
-        self._v_des[i] = 0.0
-        if tol is None:
-            self._finish("done")
-            return
-        why = pl.lim.goal_violation(self._q[i], pl.q[-1], self._v[i])
-        if not why:
-            self._finish("done")
-        elif t >= pl.t_end + tol.goal_time - 1e-12:
-            self._abort(why, "goal")
+            return self.executor.execute(traj, self.time, start_time, tolerances, from_setpoint, self._q)
 
     @property
     def path_checker(self) -> PathChecker:
@@ -355,67 +201,30 @@ class BaxterSim:
 
         Returns ``{"path_points": points checked, "check_ms": time taken}``.
         """
-        t_start = time.perf_counter()
-        idx = np.array([self.limits.index(n) for n in traj.joint_names])
+        ex = self.executor
+        idx = ex.index(traj.joint_names)
         with self.lock:
-            q_des, v_des = self._q_des.copy(), self._v_des.copy()
-            refs = np.vstack([*self._recent, self._q, q_des])[:, idx]  # current setpoint last
-        t0 = float(traj.times[0])
-        vlim = self._max_vel[idx]
-        allowed = vlim * t0 + JUMP_TOLERANCE
-        dist = np.abs(traj.positions[0] - refs)
-        if not np.any(np.all(dist <= allowed, axis=1)):
-            j = int(np.argmax(dist[-1] - allowed))
-            name = traj.joint_names[j]
-            unit = "m" if "finger" in name else "rad"
-            raise TrajectoryError(
-                f"the first point is a jump: {name} at {traj.positions[0][j]:.4g} is {dist[-1][j]:.4g} {unit} from "
-                f"where it is ({refs[-1][j]:.4g}), more than its velocity limit {vlim[j]:.4g} {unit}/s covers in "
-                f"{t0:.4g} s plus {JUMP_TOLERANCE:g} {unit} (limit {allowed[j]:.4g} {unit})")
-        checked = 0
-        if check_collisions:
-            t_rel, q, v = self._knots(traj, idx, q_des, v_des, from_setpoint)
-            Q = np.tile(q_des, (len(q), 1))
-            Q[:, idx] = q
-            V = None
-            if v is not None:
-                V = np.zeros_like(Q)
-                V[:, idx] = v
-            hit, checked = self.path_checker.first_collision(t_rel, Q, V)
-            if hit is not None:
-                t_hit, (a, b) = hit
-                now = self.path_checker.in_collision(Q[0])
-                raise TrajectoryError(
-                    f"the path collides: {a} with {b} at t={t_hit:.3f} s"
-                    + (f" (the robot is in self-collision now, {now[0][0]} with {now[0][1]}: turn the collision "
-                       "check off to move it out)" if now else ""))
-        return {"path_points": checked, "check_ms": (time.perf_counter() - t_start) * 1e3}
+            q_des, v_des = ex.q_des.copy(), ex.v_des.copy()
+            refs = np.vstack([*ex.recent, self._q, q_des])[:, idx]  # current setpoint last
+        return _check_motion(traj, idx, refs, self._max_vel[idx],
+                             lambda: ex.knots(traj, idx, q_des, v_des, from_setpoint), q_des,
+                             (lambda: self.path_checker) if check_collisions else None)
 
     def cancel(self, reason: str = "", only: int | None = None) -> None:
         """Stop the running trajectory (its event: preempted, with ``reason`` if given) and drop one
         waiting to start; the robot holds its current setpoint. ``only``: stop or drop only the trajectory
         of this id, if it is running or waiting (an action goal's, which a newer trajectory may have replaced)."""
-        info = {"reason": reason} if reason else {}
         with self.lock:
-            if self._plan is not None and only in (None, self._plan.id):
-                self._finish("preempted", reason)
-                self._v_des[:] = 0.0
-            if self._pending is not None and only in (None, self._pending[2]):
-                if only is not None:  # a drop the caller asked for by id: its end is an event
-                    self._events.append(TrajectoryEvent(only, "preempted", self.time, {"before_start": True} | info))
-                self._pending = None
-            if only is None:
-                self._v_des[:] = 0.0
+            self.executor.cancel(self.time, self._q, reason, only)
 
     @property
     def active(self) -> bool:
         """A trajectory is running or waiting for its start time."""
-        return self._plan is not None or self._pending is not None
+        return self.executor.active
 
     def take_events(self) -> list[TrajectoryEvent]:
         with self.lock:
-            ev, self._events = self._events, []
-            return ev
+            return self.executor.take_events()
 
     # -- stepping
     def step(self, n: int = 1) -> None:
@@ -424,21 +233,13 @@ class BaxterSim:
             c = self._client
             for _ in range(n):
                 t_next = (self._steps + 1) * self.time_step
-                if self._pending is not None and t_next >= self._pending[0] - 1e-12:
-                    _, traj, tid, tol, from_setpoint = self._pending
-                    self._pending = None
-                    self._start(traj, tid, self.time, tol, from_setpoint)
-                pl = self._plan
-                if pl is not None:
-                    qd, vd = pl.sample(t_next)
-                    self._q_des[pl.idx] = qd
-                    self._v_des[pl.idx] = vd
+                q_des, v_des = self.executor.setpoint(t_next, self.time, self._q)
                 if self.gravity_compensation:
                     self._tau_ff = np.asarray(p.calculateInverseDynamics(
                         self.robot, self._q.tolist(), [0.0] * len(self._q), [0.0] * len(self._q), physicsClientId=c))
                 p.setJointMotorControlArray(
-                    self.robot, self._bullet_idx, p.POSITION_CONTROL, targetPositions=self._q_des.tolist(),
-                    targetVelocities=self._v_des.tolist(), forces=self._effort.tolist(),
+                    self.robot, self._bullet_idx, p.POSITION_CONTROL, targetPositions=q_des.tolist(),
+                    targetVelocities=v_des.tolist(), forces=self._effort.tolist(),
                     positionGains=self._kp, velocityGains=self._kd, physicsClientId=c)
                 if self.gravity_compensation:
                     p.setJointMotorControlArray(self.robot, self._bullet_idx, p.TORQUE_CONTROL,
@@ -446,14 +247,7 @@ class BaxterSim:
                 p.stepSimulation(physicsClientId=c)
                 self._steps += 1
                 self._read()
-                if self._steps % self._record_every == 0:
-                    self._recent.append(self._q_des.copy())
-                if pl is not None:
-                    e = self._q[pl.idx] - self._q_des[pl.idx]
-                    pl.sq_err += float(e @ e)
-                    pl.n_err += len(e)
-                    pl.max_err = max(pl.max_err, float(np.abs(e).max()))
-                    self._check_tolerances(pl)
+                self.executor.after_step(self._steps, self.time, self._q, self._v)
 
     def run(self, seconds: float) -> None:
         """Advance the physics by ``seconds`` (rounded to whole steps), unpaced."""
@@ -486,7 +280,7 @@ class BaxterSim:
     def setpoint(self) -> tuple[np.ndarray, np.ndarray]:
         """The commanded position and velocity of every joint (URDF order)."""
         with self.lock:
-            return self._q_des.copy(), self._v_des.copy()
+            return self.executor.q_des.copy(), self.executor.v_des.copy()
 
     def reset(self, pose: str | Mapping[str, float] | Sequence[float] = "neutral") -> None:
         """Teleport to ``pose`` and hold it (cancels any trajectory)."""
@@ -495,82 +289,13 @@ class BaxterSim:
             self.cancel()
             for k, j in enumerate(self._bullet_idx):
                 p.resetJointState(self.robot, j, q[k], 0.0, physicsClientId=self._client)
-            self._q_des = q.copy()
-            self._v_des[:] = 0.0
-            self._recent.clear()
+            self.executor.hold(q)
             self._read()
 
     # -- self-contacts
-    def _contact_candidates(self) -> list[tuple[int, int]]:
-        """Link pairs whose contact counts as a self-contact.
-
-        Excluded, as MoveIt's setup assistant does for its collision matrix: links joined by
-        fixed joints (one rigid body); rigid bodies at most two movable joints apart in the
-        kinematic tree (adjacent links, and e.g. wrist vs. upper forearm, whose convex
-        collision hulls overlap in ordinary poses though the joint limits keep the real
-        links apart); and pairs already touching in the all-zero and the neutral pose (the
-        torso and the shoulders; the wrist and the upper forearm's cover, whose hulls
-        overlap by 1.2 cm at rest).
-        """
-        c = self._client
-        nj = p.getNumJoints(self.robot, physicsClientId=c)
-        parent = {j: p.getJointInfo(self.robot, j, physicsClientId=c)[16] for j in range(nj)}
-        fixed = {j: p.getJointInfo(self.robot, j, physicsClientId=c)[2] == p.JOINT_FIXED for j in range(nj)}
-
-        def group(link: int) -> int:  # the root link of the rigid body containing ``link``
-            while link >= 0 and fixed[link]:
-                link = parent[link]
-            return link
-
-        def ancestors(g: int) -> list[int]:  # g, its parent body, grandparent body, ...
-            out = [g]
-            while g >= 0:
-                g = group(parent[g])
-                out.append(g)
-            return out
-
-        def joints_apart(ga: int, gb: int) -> int:  # movable joints between two bodies
-            aa, ab = ancestors(ga), ancestors(gb)
-            common = next(x for x in aa if x in ab)
-            return aa.index(common) + ab.index(common)
-
-        links = [j for j in range(-1, nj) if p.getCollisionShapeData(self.robot, j, physicsClientId=c)]
-        saved = [p.getJointState(self.robot, j, physicsClientId=c)[0] for j in self._bullet_idx]
-        touching_at_rest = set()
-        for pose in ("zero", "neutral"):
-            for j, q in zip(self._bullet_idx, resolve_pose(pose, self.limits)):
-                p.resetJointState(self.robot, j, q, 0.0, physicsClientId=c)
-            touching_at_rest |= {tuple(sorted((cp[3], cp[4]))) for cp in
-                                 p.getClosestPoints(self.robot, self.robot, 0.0, physicsClientId=c)}
-        for j, q in zip(self._bullet_idx, saved):
-            p.resetJointState(self.robot, j, q, 0.0, physicsClientId=c)
-        pairs = []
-        for a, b in itertools.combinations(sorted(links), 2):
-            if joints_apart(group(a), group(b)) <= 2:
-                continue
-            if (a, b) in touching_at_rest:
-                continue
-            pairs.append((a, b))
-        return pairs
-
     def self_contacts(self, margin: float = 0.0) -> list[SelfContact]:
-        """Pairs of non-adjacent robot links in contact (closer than ``margin`` m) now.
-
-        pybullet collides the convex hull of each link's mesh, so this over-reports: the
-        pedestal's hull (its feet span 0.84 m) reaches up to the hands when the arms hang
-        down, and the torso's hull meets the upper elbows. Physics ignores self-contacts
-        (as a real Baxter's controller would not stop); this is a report only.
-        """
-        out = []
+        """Pairs of non-adjacent robot links in contact (closer than ``margin`` m) now
+        (:meth:`baxter_sim.contacts.SelfContactReport.now`: convex hulls, so it over-reports;
+        physics ignores self-contacts, this is a report only)."""
         with self.lock:
-            c = self._client
-            for cp in p.getClosestPoints(self.robot, self.robot, margin, physicsClientId=c):
-                a, b = sorted((cp[3], cp[4]))
-                if (a, b) in self._contact_pairs:
-                    out.append(SelfContact(self._link_names[a], self._link_names[b], float(cp[8])))
-        best: dict[tuple[str, str], SelfContact] = {}
-        for sc in out:
-            k = (sc.link_a, sc.link_b)
-            if k not in best or sc.distance < best[k].distance:
-                best[k] = sc
-        return sorted(best.values(), key=lambda s: (s.link_a, s.link_b))
+            return self.contacts.now(margin)

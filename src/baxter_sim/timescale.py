@@ -47,6 +47,10 @@ from __future__ import annotations
 import numpy as np
 
 _TINY = 1e-300
+#: rad/s^2: the joint acceleration limit of the retargeter's time scaling by default, and the bound of the
+#: simulator's hand-over from a running trajectory to a new one (Rethink publishes none for Baxter; the
+#: retargeter's documentation says why 4)
+DEFAULT_ACCELERATION = 4.0
 
 
 def pchip_velocities(q: np.ndarray, h: np.ndarray) -> np.ndarray:
