@@ -275,3 +275,37 @@ def test_parameters_take_effect_at_run_time_or_are_refused(ros_node, launch):
     probe.spin_for(1.0)
     assert probe.position("right_s1") - s1 > 0.01, "gravity_compensation:=false changed nothing"
     assert proc.alive()
+
+
+def test_twenty_preemptions_at_random_moments_none_aborts_tracking_within_0_05_rad(ros_node, launch):
+    """As the retarget node does: each trajectory is planned from the latest joint state received, at rest there
+    (first point at t=0, velocity 0), and replaces the running one 0.2-1.2 s after the last; the bridge hands over
+    from its setpoint and velocity. Every done status says preempted (the last succeeded), max error < 0.05 rad."""
+    import sys
+
+    from baxter_sim.robot import ARM_JOINTS
+
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
+    from motions import random_trajectory
+
+    proc = start(launch, "check_collisions:=false")  # tracking under test, not the random paths' collisions
+    probe = Probe(ros_node)
+    probe.wait_ready(proc)
+    rng = np.random.default_rng(1)
+    n = 20
+    for k in range(n + 1):
+        pos = probe.positions()
+        tr = random_trajectory(rng, start=np.array([pos[j] for j in ARM_JOINTS]), speed_fraction=0.8, knots=4,
+                               knot_spacing=0.8)
+        probe.send(ARM_JOINTS, [(float(t), q, v) for t, q, v in zip(tr.times, tr.positions, tr.velocities)])
+        probe.wait_stage("executing", count=k + 1, timeout=15)
+        if k < n:
+            probe.spin_for(float(rng.uniform(0.2, 1.2)))
+    probe.wait_stage("done", count=n + 1, timeout=30)
+    done = [s for s in probe.status if s["stage"] == "done"]
+    errors = [float(s["max_error"]) for s in done]
+    print(f"{n} preemptions over DDS: max tracking error per trajectory {min(errors):.4f}-{max(errors):.4f} rad, "
+          f"median {np.median(errors):.4f}")
+    assert [s["outcome"] for s in done] == ["preempted"] * n + ["succeeded"], [(s["outcome"], s["reason"]) for s in done]
+    assert max(errors) < 0.05, errors
+    assert not any(s["stage"] == "rejected" for s in probe.status), probe.status

@@ -171,6 +171,38 @@ def test_preemption_starts_from_the_current_setpoint(fresh):
     assert fresh.positions(["right_e1"])[0] == pytest.approx(0.3, abs=0.01)
 
 
+def test_twenty_preemptions_at_random_moments_hand_over_within_the_limits(fresh):
+    """Each new trajectory is planned as the retarget node plans: from a measured state 30-150 ms old, starting at
+    rest there, while the robot moves; it replaces the running one 0.3-1.5 s in. The hand-over starts from the
+    current setpoint and velocity and stays within the limits: none aborts, tracking stays within 0.05 rad (without
+    the lengthened first segment: up to 0.14 rad)."""
+    from baxter_sim.executor import HANDOVER_ACCELERATION
+
+    rng = np.random.default_rng(0)
+    idx = [LIMITS.index(n) for n in ARM_JOINTS]
+    hist, worst, peak_acc = [], 0.0, 0.0
+    dt = fresh.time_step
+    for _ in range(21):  # the first is not a preemption
+        back = int(rng.uniform(0.03, 0.15) / dt)
+        start = hist[-back] if len(hist) > back else fresh.positions(ARM_JOINTS)
+        tr = random_trajectory(rng, start=start, speed_fraction=0.8, knots=4, knot_spacing=0.8)
+        fresh.check_motion(tr, check_collisions=False)
+        fresh.execute(tr, tolerances=DEFAULT_TOLERANCES, from_setpoint=True)
+        v_prev = fresh.setpoint()[1][idx]
+        for _ in range(int(rng.uniform(0.3, 1.5) / dt)):
+            fresh.step()
+            hist.append(fresh.positions(ARM_JOINTS))
+            q_sp, v_sp = fresh.setpoint()
+            worst = max(worst, float(np.abs(fresh.positions()[idx] - q_sp[idx]).max()))
+            peak_acc = max(peak_acc, float(np.abs(v_sp[idx] - v_prev).max()) / dt)
+            v_prev = v_sp[idx]
+    ends = [e for e in fresh.take_events() if e.kind != "started"]
+    print(f"20 preemptions: tracking error max {worst:.4f} rad; setpoint acceleration max {peak_acc:.2f} rad/s^2")
+    assert [e.kind for e in ends] == ["preempted"] * 20, [(e.kind, e.info.get("reason")) for e in ends]
+    assert worst < 0.05 and max(e.info["max_error"] for e in ends) < 0.05
+    assert peak_acc < 1.5 * HANDOVER_ACCELERATION + 1.0  # the random trajectories' own peaks are below 4 rad/s^2
+
+
 def test_delayed_start_waits(fresh):
     q0 = fresh.positions(["head_pan"])[0]
     fresh.execute(traj(["head_pan"], [0.5], [0.5]), start_time=fresh.time + 0.3)
