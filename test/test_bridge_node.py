@@ -6,6 +6,8 @@ from __future__ import annotations
 import math
 import os
 import signal
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -241,21 +243,74 @@ def test_bad_start_pose_fails_with_message(launch):
     assert "unknown pose 'sitting'" in proc.output()
 
 
-def test_a_100000_point_trajectory_is_rejected_and_joint_states_keep_their_rate(ros_node, launch):
+def _rss_mb(pid: int) -> float:
+    for line in open(f"/proc/{pid}/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    raise AssertionError("no VmRSS")
+
+
+_SEND_RAW = """
+import sys, time, rclpy
+from rclpy.node import Node
+from trajectory_msgs.msg import JointTrajectory
+rclpy.init()
+node = Node("t2a_test_big_sender")
+pub = node.create_publisher(JointTrajectory, "/baxter/joint_trajectory", 10)
+data = open(sys.argv[1], "rb").read()
+while pub.get_subscription_count() == 0:
+    time.sleep(0.05)
+time.sleep(float(sys.argv[2]))
+pub.publish(data)
+print("published", flush=True)
+time.sleep(3.0)
+"""
+
+
+def test_a_100000_point_trajectory_is_refused_before_conversion_joint_states_and_memory_unaffected(ros_node, launch,
+                                                                                                   tmp_path):
+    """The bridge reads the point count from the serialized message and refuses it before rclpy converts it: the
+    joint states go on (no gap over 30 ms on a quiet machine), and the bridge's memory is back within 20 MB. (Converted, it
+    took 3 s, with 121-151 ms gaps, and the bridge grew by 200 MB.) Another process publishes it, serialized
+    beforehand, so that neither the conversion nor the sending stalls the test's reader."""
+    from rclpy.serialization import serialize_message
+
     proc = start(launch)
     probe = Probe(ros_node)
     probe.wait_ready(proc)
     n = 100_000
-    names = ["right_s0"]
     q0 = probe.position("right_s0")
-    points = [(0.01 * (k + 1), [q0], []) for k in range(n)]
+    msg = JointTrajectory()
+    msg.header.frame_id = "request:big-1"
+    msg.joint_names = ["right_s0"]
+    msg.points = [JointTrajectoryPoint(positions=[q0], time_from_start=Duration(sec=k // 100, nanosec=(k % 100 + 1) * 10_000_000 - 1))
+                  for k in range(n)]
+    data = serialize_message(msg)
+    del msg
+    (tmp_path / "big.cdr").write_bytes(data)
+    sender = subprocess.Popen([sys.executable, "-c", _SEND_RAW, str(tmp_path / "big.cdr"), "3.0"],
+                              stdout=subprocess.PIPE, text=True)
+    probe.spin_for(1.0)
+    rss0 = _rss_mb(proc.pid)
     probe.states.clear()
-    probe.send(names, points)
-    st = probe.wait_stage("rejected", timeout=20)
-    assert f"{n} points; the limit is 10000" in st["reason"], st
+    st = probe.wait_stage("rejected", timeout=30)
+    t_rej = time.monotonic()
+    assert f"{n} points; the limit is 10000" in st["reason"] and st["request"] == "big-1", st
     probe.spin_for(0.5)
     recv = np.array([t for t, _ in probe.states])
-    gaps = np.diff(recv)
-    print(f"largest joint-state gap while the 100,000-point trajectory was handled: {gaps.max() * 1e3:.0f} ms")
-    assert len(recv) > 50 and gaps.max() < 0.25, f"joint states stalled for {gaps.max():.2f} s"
+    gaps = np.diff(recv[recv >= t_rej - 0.5])  # from before it arrived (it is refused in a few ms) to 0.5 s after
+    before = np.diff(recv[recv < t_rej - 0.5])  # the loaded machine's own gaps, for comparison
+    probe.spin_for(1.0)
+    rss1 = _rss_mb(proc.pid)
+    sender.kill()
+    sender.wait()
+    print(f"100,000-point trajectory ({len(data) / 1e6:.1f} MB) refused; joint-state gaps 0.5 s before to 0.5 s "
+          f"after: max {gaps.max() * 1e3:.1f} ms, {int((gaps > 0.03).sum())} over 30 ms (the {len(before) / 100:.1f} s "
+          f"before: max {before.max() * 1e3:.1f} ms); bridge VmRSS {rss0:.0f} -> {rss1:.0f} MB")
+    assert len(before) > 50, "the sender published too soon for a comparison"
+    # converted, it stalled them 121-151 ms, 4-7 times. Refused raw, on a quiet machine no gap is over 30 ms; on
+    # this loaded 2-core one the physics thread can lose one tick of 30-60 ms while the 4.8 MB arrive
+    assert len(gaps) > 50 and (gaps > 0.03).sum() <= 1 and gaps.max() < 0.1, \
+        f"joint states stalled {gaps.max() * 1e3:.0f} ms, {(gaps > 0.03).sum()} times over 30 ms"
+    assert rss1 - rss0 < 20, f"the bridge grew by {rss1 - rss0:.0f} MB"
     assert proc.alive()

@@ -79,12 +79,14 @@ from baxter_sim.safety import DEFAULT_TOLERANCES
 from baxter_sim.sim import BaxterSim, TrajectoryEvent
 from baxter_sim.validate import MAX_POINTS, TrajectoryError
 
+from rclpy.serialization import deserialize_message
+
 from .actions import action_type
-from .convert import trajectory_arrays, trajectory_request
+from .convert import MAX_TRAJECTORY_BYTES, trajectory_arrays, trajectory_header, trajectory_request
 from .interface import (BRIDGE_NODE, CLOCK_TOPIC, FOLLOW_JOINT_TRAJECTORY_ACTION, JOINT_STATES_TOPIC,
                         REQUEST_READER_QOS, SENTENCE_WAIT_S, TOPIC_QOS, TRAJECTORY_TOPIC, Outcome)
 from .rostime import seconds, time_msg
-from .run import LatestWork, spin_node
+from .run import LatestWork, release_freed_memory, spin_node
 from .status import SentenceBook, StatusReporter, SupersededReports
 
 #: s: a trajectory stamped farther ahead than this is rejected
@@ -163,7 +165,10 @@ class BridgeNode(Node):
         # when a newer one arrives is superseded (a flood never builds a backlog of checks)
         self.traj_work = LatestWork(self._check_and_execute, self.get_logger(), name="trajectory check")
         self.superseded = SupersededReports(self.status, before="checked")
-        self.create_subscription(JointTrajectory, self.TRAJECTORY_TOPIC, self._on_trajectory, REQUEST_READER_QOS)
+        # raw: the size is checked on the serialized message, before rclpy converts it (a 100,000-point trajectory
+        # took 3 s to convert, holding the GIL, and the joint states stalled)
+        self.create_subscription(JointTrajectory, self.TRAJECTORY_TOPIC, self._on_trajectory, REQUEST_READER_QOS,
+                                 raw=True)
         self._events: queue.SimpleQueue = queue.SimpleQueue()
         self._reporter = threading.Thread(target=self._report_events, name="reporter", daemon=True)
         self._reporter.start()
@@ -230,7 +235,22 @@ class BridgeNode(Node):
         """The request values of a status: ``request`` and ``sentence``."""
         return {"request": request, "sentence": self.sentences.sentence(request, wait=wait)}
 
-    def _on_trajectory(self, msg: JointTrajectory) -> None:
+    def _on_trajectory(self, data: bytes) -> None:
+        request = ""
+        try:
+            request, _, points = trajectory_header(data)
+            if len(data) > MAX_TRAJECTORY_BYTES:
+                raise TrajectoryError(f"trajectory is {len(data)} bytes serialized; the limit is {MAX_TRAJECTORY_BYTES}")
+            if points > MAX_POINTS:
+                raise TrajectoryError(f"trajectory has {points} points; the limit is {MAX_POINTS}")
+            msg = deserialize_message(data, JointTrajectory)
+        except Exception as exc:  # refused before it is converted; a bad message never takes the node down
+            why = str(exc) if isinstance(exc, TrajectoryError) else f"malformed trajectory: {exc}"
+            self.status.report("rejected", f"trajectory rejected: {why}", reason=why, **self._request(request))
+            if len(data) > 1_000_000:
+                del data
+                release_freed_memory()  # the message's buffers: glibc kept 19 MB of a 4.8 MB message's copies
+            return
         old = self.traj_work.put(msg)
         if old is not None:
             request = trajectory_request(old)
@@ -240,8 +260,6 @@ class BridgeNode(Node):
         # learn the sentence now (waiting at most SENTENCE_WAIT_S): the physics thread's reports only look it up
         req = self._request(trajectory_request(msg), wait=SENTENCE_WAIT_S)
         try:
-            if len(msg.points) > MAX_POINTS:  # before converting it: the conversion is the costly part
-                raise TrajectoryError(f"trajectory has {len(msg.points)} points; the limit is {MAX_POINTS}")
             names, pos, vel, times = trajectory_arrays(msg)
             traj = self.sim.validate(names, pos, vel, times)
             stamp = seconds(msg.header.stamp)

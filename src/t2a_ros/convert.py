@@ -10,9 +10,13 @@
   :class:`baxter_sim.trajectory.Trajectory`; every point has positions, velocities and
   ``time_from_start``; a zero ``header.stamp`` means "start now"; ``header.frame_id``
   ``request:<id>`` names the request (:func:`trajectory_request`), empty for none.
+  :func:`trajectory_header` reads the request and the number of points from the serialized message
+  (CDR) without converting it, so the bridge refuses an oversized trajectory before any conversion.
 """
 
 from __future__ import annotations
+
+import struct
 
 import numpy as np
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension
@@ -85,6 +89,46 @@ def pose_sequence_request(msg: Float32MultiArray) -> str:
 def trajectory_request(msg: JointTrajectory) -> str:
     """The request id a trajectory carries (``header.frame_id`` ``request:<id>``), or ""."""
     return request_of_tag(msg.header.frame_id)
+
+
+#: bytes: the largest serialized trajectory converted at all (10,000 points of every Baxter joint with positions,
+#: velocities and accelerations take about 4.8 MB)
+MAX_TRAJECTORY_BYTES = 8_000_000
+
+
+def trajectory_header(data: bytes) -> tuple[str, int, int]:
+    """(request id, number of joint names, number of points) of a serialized JointTrajectory (CDR, as on the
+    wire), read from its first bytes without converting the message; ValueError when they are malformed."""
+    if len(data) < 4 or data[1] not in (0, 1):
+        raise ValueError("not a CDR-serialized message (bad encapsulation header)")
+    order = "<" if data[1] == 1 else ">"
+    body, off = memoryview(data)[4:], 8  # header.stamp: sec, nanosec
+
+    def uint32() -> int:
+        nonlocal off
+        off = (off + 3) & ~3
+        if off + 4 > len(body):
+            raise ValueError("serialized trajectory is truncated")
+        (value,) = struct.unpack_from(order + "I", body, off)
+        off += 4
+        return value
+
+    def string() -> str:
+        nonlocal off
+        n = uint32()
+        if off + n > len(body):
+            raise ValueError("serialized trajectory is truncated")
+        text = bytes(body[off:off + max(0, n - 1)]).decode("utf-8", errors="replace")
+        off += n
+        return text
+
+    frame_id = string()
+    names = uint32()
+    if names > len(body) // 4:
+        raise ValueError(f"serialized trajectory says {names} joint names in {len(data)} bytes")
+    for _ in range(names):
+        string()
+    return request_of_tag(frame_id), names, uint32()
 
 
 def trajectory_arrays(msg: JointTrajectory) -> tuple[list[str], list, list, list]:

@@ -4,12 +4,23 @@ ROS graph (:func:`subscribes`)."""
 
 from __future__ import annotations
 
+import ctypes
 import signal
 import threading
 from typing import Callable
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
+
+
+def release_freed_memory() -> None:
+    """Give the heap memory freed by the process back to the system (glibc's ``malloc_trim``; nothing elsewhere):
+    glibc keeps the freed buffers of a large message (raising its mmap threshold to their size), so a node
+    that refused a 4.8 MB message stayed 19 MB larger."""
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
 
 
 def subscribes(node, name: str, topic: str) -> bool:
