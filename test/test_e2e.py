@@ -216,7 +216,10 @@ def test_language_node_exits_nonzero_on_missing_or_corrupt_model(tmp_path):
     (corrupt / "model.safetensors").write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00not a safetensors file")
     cases = {"missing": (tmp_path / "no_such_model", "does not exist"),
              "corrupt": (corrupt, "not a" if (GAN / "config.json").is_file() else "not a valid model config")}
-    procs = {k: NodeProcess(NODES["language"], ["--ros-args", "-p", f"model:={path}"], tmp_path / f"{k}.log")
+    # each on a domain of its own: one language node per domain (t2a_ros.claim), and the module's suite may be up
+    domains = {k: str((int(os.environ["ROS_DOMAIN_ID"]) + 140 + i) % 233 or 1) for i, k in enumerate(cases)}
+    procs = {k: NodeProcess(NODES["language"], ["--ros-args", "-p", f"model:={path}"], tmp_path / f"{k}.log",
+                            env={"ROS_DOMAIN_ID": domains[k]})
              for k, (path, _) in cases.items()}
     try:
         for k, p in procs.items():

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import os
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -80,18 +81,32 @@ def suite(_rclpy_session, tmp_path_factory):
 
     logs = tmp_path_factory.mktemp("requests")
     bu = None
+    twins = []  # (exit code, output) of the twin bring-ups that gave way
     for attempt in range(4):  # a node SIGKILLed by an earlier test module may be listed ~20 s
-        bu = NodeProcess("t2a_ros.bringup", ["--no-real-time", "--seed", "0"], logs / f"bringup_{attempt}.log")
+        # two bring-ups started together: the domain lock lets one go on (test_twin_bringups_...)
+        pair = [NodeProcess("t2a_ros.bringup", ["--no-real-time", "--seed", "0"], logs / f"bringup_{attempt}_{k}.log")
+                for k in range(2)]
         deadline = time.monotonic() + 120
-        while bu.alive() and "suite ready" not in bu.output() and time.monotonic() < deadline:
+        while (all(b.alive() for b in pair) or any(b.alive() and "suite ready" not in b.output() for b in pair)) \
+                and time.monotonic() < deadline:
             time.sleep(0.2)
+        gave_way = [b for b in pair if not b.alive() and "t2a_bringup already runs" in b.output()]
+        for b in gave_way:
+            out = b.output()
+            twins.append((b.stop(), out))
+        bu = next((b for b in pair if b not in gave_way), pair[0])
+        for b in pair:  # never leave a bring-up behind
+            if b is not bu and b not in gave_way:
+                b.stop(timeout=30)
         if bu.alive() and "suite ready" in bu.output():
             break
+        out = bu.output()
         code = bu.stop(timeout=30)
-        assert code == 3, f"the bring-up did not come up (exit {code}):\n{bu.output()[-4000:]}"
+        assert code == 3, f"the bring-up did not come up (exit {code}):\n{out[-4000:]}"
         time.sleep(8)
     else:
-        pytest.fail("suite nodes stayed listed on the test domain:\n" + bu.output())
+        pytest.fail("suite nodes stayed listed on the test domain:\n" + out)
+    bu.twins = twins
     node = Node("test_requests_probe")
     ex = SingleThreadedExecutor()
     ex.add_node(node)
@@ -225,15 +240,53 @@ def test_a_burst_of_2000_sentences_every_one_gets_an_id_and_exactly_one_final_st
     suite.node.destroy_publisher(pub)
 
 
+def test_twin_bringups_started_together_leave_exactly_one_suite(suite):
+    """The module's suite came from two bring-ups started at the same moment: the other one started nothing and
+    exited 3, saying why; only one node of each name is in the graph."""
+    assert suite.bringup.twins, "both twin bring-ups went on"
+    for code, out in suite.bringup.twins:
+        assert code == 3 and "t2a_bringup already runs on ROS_DOMAIN_ID=" in out and "started" not in out, out
+    names = [n for n, ns in suite.node.get_node_names_and_namespaces() if ns == "/"]
+    assert all(names.count(n) == 1 for n in SUITE_NODES), names
+
+
+def test_a_lone_second_node_of_each_suite_name_refuses_to_start(suite):
+    """A bridge, a retarget and a language node started by hand beside the running suite each exit 3, naming
+    the node and the domain; the suite keeps working."""
+    procs = {m: subprocess.Popen([sys.executable, "-m", f"t2a_ros.{m}"], stdout=subprocess.PIPE,
+                                 stderr=subprocess.STDOUT, text=True, cwd=str(REPO))
+             for m in ("bridge_node", "retarget_node", "language_node")}
+    for m, p in procs.items():
+        out, _ = p.communicate(timeout=60)
+        assert p.returncode == 3, (m, p.returncode, out)
+        assert "already runs on ROS_DOMAIN_ID=" in out and "(pid " in out, out
+    assert suite.bringup.alive()
+    f = suite.follower
+    f.wait_still(timeout=20)
+    assert f.follow(f.send("a man waves his hand beside the refused nodes"), timeout=60).code == EXIT_DONE
+
+
+def test_sigint_while_the_bringup_starts_exits_cleanly(tmp_path):
+    """Ctrl-C 1 s into a bring-up (on a domain of its own: it is looking for other suites then): exit 0, no
+    traceback."""
+    domain = (int(os.environ["ROS_DOMAIN_ID"]) + 117) % 233 or 1
+    bu = NodeProcess("t2a_ros.bringup", ["--no-real-time", "--domain-id", str(domain)], tmp_path / "bringup.log")
+    time.sleep(1.0)
+    code = bu.stop(signal.SIGINT, timeout=30)
+    out = bu.output()
+    assert code == 0 and "Traceback" not in out and "KeyboardInterrupt" not in out, (code, out)
+
+
 def test_a_second_bringup_on_the_domain_refuses_and_the_first_keeps_working(suite):
-    """Item 8: the second bring-up starts no node, exits 3 and says how to pick another domain."""
+    """Item 8: the second bring-up starts no node, exits 3 (the domain's lock, before it looks at the graph) and
+    says how to pick another domain."""
     t0 = time.monotonic()
     second = subprocess.run([sys.executable, "-m", "t2a_ros.bringup", "--no-real-time"], capture_output=True,
                             text=True, timeout=60, cwd=str(REPO))
     took = time.monotonic() - t0
     out = second.stdout + second.stderr
     assert second.returncode == 3, out
-    assert "already running on ROS_DOMAIN_ID=" in out and "--domain-id" in out, out
+    assert "already runs on ROS_DOMAIN_ID=" in out and "--domain-id" in out, out
     assert "started" not in out, out
     assert suite.bringup.alive()
     f = suite.follower

@@ -369,7 +369,7 @@ class BridgeNode(Node):
 
 
 def main(args=None):
-    return spin_node(BridgeNode, args)
+    return spin_node(BridgeNode, args, name=BRIDGE_NODE)
 
 
 if __name__ == "__main__":

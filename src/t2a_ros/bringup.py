@@ -28,7 +28,9 @@ on PyPI).
   (code 0, or by that signal when it came while the node was still importing); 1 when a
   node had to be killed; 3 when suite nodes already run on the domain (nothing started).
 
-One suite per domain: before it starts anything, the launcher looks at the domain's ROS graph
+One suite per domain: the launcher first claims the domain on this machine with a lock
+(:mod:`t2a_ros.claim`; each node claims its own name too), so of two bring-ups started together one
+starts nothing and exits 3. Then it looks at the domain's ROS graph
 for :data:`t2a_ros.interface.NAME_CHECK_S` s (:func:`running_suite_nodes`); when a node of the
 suite's names (``t2a_language``, ``t2a_retarget``, ``baxter_bridge``) is already there, it
 starts nothing and exits with code 3 and a message saying how to pick another domain
@@ -61,6 +63,7 @@ from typing import Callable, Iterable, Sequence
 
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from t2a_ros.claim import DomainTaken, claim
 from t2a_ros.interface import (BRIDGE_NODE, LANGUAGE_NODE, NAME_CHECK_S, NODE_INTERFACES, RETARGET_NODE, SUITE_NODES,
                                TOPIC_TYPES, VIEWER_NODE)
 
@@ -77,7 +80,9 @@ HEARD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=Rel
 #: the environment variables that decide which ROS graph a process sees
 GRAPH_ENV = ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS", "ROS_LOCALHOST_ONLY")
 PR_SET_PDEATHSIG = 1
-EXIT_DOMAIN_TAKEN = 3
+EXIT_DOMAIN_TAKEN = 3  #: t2a_ros.claim's code: a node that finds its name taken exits with it too
+#: the name the bring-up claims on its domain (t2a_ros.claim)
+BRINGUP = "t2a_bringup"
 KILL_GRACE_S = 3.0
 
 
@@ -392,17 +397,18 @@ class GraphWatch:
         self.context.try_shutdown()
 
 
-def running_suite_nodes(env: dict, wait: float = NAME_CHECK_S, names: Sequence[str] = NODES) -> list[str]:
+def running_suite_nodes(env: dict, wait: float = NAME_CHECK_S, names: Sequence[str] = NODES,
+                        stop: threading.Event | None = None) -> list[str]:
     """Those of ``names`` that the ROS graph of ``env`` already shows, looking up to ``wait`` s
-    (discovery takes a moment); the graph's context is closed again before this returns, so
-    the children are forked without its DDS threads."""
+    (discovery takes a moment; ``stop`` set ends the look early); the graph's context is closed again
+    before this returns, so the children are forked without its DDS threads."""
     graph = GraphWatch(env)
     try:
         deadline = time.monotonic() + wait
         while True:
             present = {n for n, ns in graph.node.get_node_names_and_namespaces() if ns == "/"}
             found = [n for n in names if n in present]
-            if found or time.monotonic() >= deadline:
+            if found or time.monotonic() >= deadline or (stop is not None and stop.is_set()):
                 return found
             time.sleep(0.05)
     finally:
@@ -444,19 +450,27 @@ def main(argv=None) -> int:
     except ValueError as exc:
         print(f"[bringup] {exc}", file=sys.stderr)
         return 2
-    found = running_suite_nodes(env)
-    if found:
-        print(f"[bringup] {domain_taken_message(found, env)}", file=sys.stderr, flush=True)
-        return EXIT_DOMAIN_TAKEN
     stop = threading.Event()
     received: list[int] = []
 
-    def on_signal(signum, frame):
+    def on_signal(signum, frame):  # from here on a Ctrl-C stops the bring-up cleanly, whatever phase it is in
         received.append(signum)
         stop.set()
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    try:  # one bring-up per domain on this machine, decided by a lock (two started together: one goes on)
+        claim(BRINGUP, int(env.get("ROS_DOMAIN_ID") or 0))
+    except DomainTaken as exc:
+        print(f"[bringup] {exc}", file=sys.stderr, flush=True)
+        return EXIT_DOMAIN_TAKEN
+    found = running_suite_nodes(env, stop=stop)  # nodes started by hand, or on other machines
+    if found:
+        print(f"[bringup] {domain_taken_message(found, env)}", file=sys.stderr, flush=True)
+        return EXIT_DOMAIN_TAKEN
+    if stop.is_set():
+        print(f"[bringup] {signal.Signals(received[0]).name}: stopped before anything started", flush=True)
+        return 0
     suite = Suite(suite_specs(gui=args.gui, real_time=args.real_time, model=args.model, seed=args.seed,
                               viewer_port=args.viewer),
                   env, stop_timeout=args.stop_timeout)

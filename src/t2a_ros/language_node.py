@@ -276,7 +276,7 @@ class LanguageNode(Node):
 
 
 def main(args=None) -> int:
-    return spin_node(LanguageNode, args)
+    return spin_node(LanguageNode, args, name=LANGUAGE_NODE)
 
 
 if __name__ == "__main__":

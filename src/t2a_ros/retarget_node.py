@@ -167,7 +167,7 @@ class RetargetNode(Node):
 
 
 def main(args=None) -> int:
-    return spin_node(RetargetNode, args)
+    return spin_node(RetargetNode, args, name=RETARGET_NODE)
 
 
 if __name__ == "__main__":

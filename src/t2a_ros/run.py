@@ -28,8 +28,11 @@ def subscribes(node, name: str, topic: str) -> bool:
     return any(i.node_name == name for i in node.get_subscriptions_info_by_topic(topic))
 
 
-def spin_node(factory: Callable[[], "rclpy.node.Node"], args=None) -> int:
+def spin_node(factory: Callable[[], "rclpy.node.Node"], args=None, name: str | None = None) -> int:
     """Create the node with ``factory`` after ``rclpy.init`` and spin it (one thread) until shut down.
+
+    ``name``: the node's name, claimed on the domain first (:func:`t2a_ros.claim.claim`): when a node of that
+    name already runs on the domain on this machine, nothing is built and the exit code is 3, with the reason.
 
     A node's long work (a generation, a retargeting, a trajectory check) runs on a
     :class:`LatestWork` thread of its own, so the executor only reads messages.
@@ -62,6 +65,14 @@ def spin_node(factory: Callable[[], "rclpy.node.Node"], args=None) -> int:
     node = None
     code = 0
     try:
+        if name is not None:
+            from t2a_ros.claim import EXIT_DOMAIN_TAKEN, DomainTaken, claim
+
+            try:
+                claim(name, rclpy.get_default_context().get_domain_id())
+            except DomainTaken as exc:
+                rclpy.logging.get_logger(name).fatal(f"cannot start: {exc}")
+                return EXIT_DOMAIN_TAKEN
         node = factory()
         building[0] = False
         if stop[0]:
