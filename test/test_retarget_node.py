@@ -135,7 +135,7 @@ def test_node_rejects_bad_input_and_stays_alive(node_io):
 @pytest.mark.parametrize("param, words", [
     ("velocity_safety:=10.0", "velocity_safety out of range"), ("velocity_safety:=nan", "velocity_safety out of range"),
     ("velocity_safety:=0.0", "velocity_safety out of range"), ("acceleration_limit:=-1.0", "acceleration_limit out of range"),
-    ("acceleration_limit:=1000.0", "acceleration_limit out of range"),
+    ("acceleration_limit:=1000.0", "acceleration_limit out of range"), ("use_sim_time:=true", "keeps no time"),
 ])
 def test_out_of_range_parameters_stop_the_node_with_a_message(launch, param, words):
     proc = launch("t2a_ros.retarget_node", "--ros-args", "-p", param)
@@ -171,8 +171,10 @@ def test_parameters_set_at_run_time_take_effect_or_are_refused(node_io):
                         ("velocity_safety", -1.0)):
         res = set_(name, value)
         assert not res.successful and "out of range" in res.reason, (name, value, res.reason)
-    res = set_("collision_margin", 0.5)  # not a parameter: refused, not silently stored
-    assert not res.successful, res
+    res = set_("collision_margin", 0.5)  # not a parameter: refused, not silently stored, and named
+    assert not res.successful and "collision_margin (not a parameter of t2a_retarget" in res.reason, res
+    res = set_("use_sim_time", True)  # it would change nothing here: refused, saying why
+    assert not res.successful and "keeps no time" in res.reason, res
     assert set_("velocity_safety", 0.5).successful
     assert set_("acceleration_limit", 2.0).successful
     pose_pub.publish(pose_sequence_to_msg(_poses(6)))
@@ -203,6 +205,7 @@ def test_request_id_travels_to_the_trajectory_and_every_request_ends(node_io):
     status; with no baxter_bridge the request fails naming it; of a burst of pose sequences each
     is retargeted or superseded (none vanishes); an old two-dim layout still works, with no id."""
     from t2a_ros.convert import trajectory_request
+    from t2a_ros.interface import status_requests
 
     node, proc, pose_pub, _, got = node_io
     msg = pose_sequence_to_msg(_poses(1), request="abc-1")
@@ -218,8 +221,8 @@ def test_request_id_travels_to_the_trajectory_and_every_request_ends(node_io):
     for r in burst:
         pose_pub.publish(pose_sequence_to_msg(_poses(2), request=r))
 
-    def ended(r):
-        return any(st["request"] == r and st["stage"] in ("retargeted", "superseded") for st in got["status"])
+    def ended(r):  # superseded ones may be reported together, in a batch status
+        return any(r in status_requests(st) and st["stage"] in ("retargeted", "superseded") for st in got["status"])
     assert spin_until(node, lambda: all(ended(r) for r in burst), 30), [(st["request"], st["stage"]) for st in got["status"]]
     assert ended(burst[-1]) and any(st["stage"] == "retargeted" and st["request"] == burst[-1] for st in got["status"])
     n = len(got["traj"])
@@ -300,3 +303,24 @@ def test_idle_node_beside_100_hz_joint_states_uses_little_cpu(node_io):
         spin_until(node, lambda: False, 0.01)
     share = (_cpu_seconds(proc.pid) - c0) / (time.monotonic() - t0)
     assert share < 0.3, f"the idle retarget node used {share:.0%} of a core"
+
+
+def test_a_non_finite_joint_state_is_not_planned_from_the_last_good_one_is(node_io):
+    """A spoofed joint state with a NaN: the next request is planned from the last good state, and the status
+    says so (it used to be rejected as "bad pose sequence: start configuration has non-finite values")."""
+    from sensor_msgs.msg import JointState
+
+    node, proc, pose_pub, state_pub, got = node_io
+    good = np.linspace(-0.3, 0.3, 14)
+    bad = good.copy()
+    bad[ARM_JOINTS.index("right_e1")] = math.nan
+    for q in (good, bad):
+        for _ in range(3):
+            state_pub.publish(JointState(name=list(ARM_JOINTS), position=q.tolist()))
+            spin_until(node, lambda: False, 0.05)
+    pose_pub.publish(pose_sequence_to_msg(_poses(8)))
+    assert spin_until(node, lambda: got["traj"] and got["status"], 20), proc.output()
+    st = got["status"][-1]
+    assert st["stage"] == "retargeted", st
+    assert "non-finite positions (right_e1): planned from the last good one" in st["_msg"], st
+    np.testing.assert_allclose(msg_to_trajectory(got["traj"][-1]).positions[0], good, atol=1e-9)

@@ -22,6 +22,7 @@ published trajectory is reported ``failed`` ("no baxter_bridge node is running")
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 
@@ -55,6 +56,12 @@ BLEND_NOTES = {
 }
 
 
+#: why the node refuses ``use_sim_time`` true (at start-up: exit 2; at run time: refused)
+USE_SIM_TIME_REASON = ("t2a_retarget keeps no time: its trajectories carry a zero stamp (start on arrival) and "
+                       "times from their start, so a simulated clock would change nothing; the bridge's "
+                       "sim_time:=true runs the suite on simulated time")
+
+
 def _float_param(description: str, bounds: tuple[float, float]) -> ParameterDescriptor:
     lo, hi = bounds
     return ParameterDescriptor(description=f"{description} ({lo} to {hi})",
@@ -73,6 +80,8 @@ class RetargetNode(Node):
                 "joint acceleration limit of the time scaling, rad/s^2", ACCELERATION_LIMIT_RANGE))
             vs, acc = self.get_parameter("velocity_safety").value, self.get_parameter("acceleration_limit").value
             check_limits(vs, acc)
+            if self.get_parameter("use_sim_time").value:
+                raise ValueError(f"use_sim_time:=true: {USE_SIM_TIME_REASON}")
             cfg = RetargetConfig(velocity_safety=float(vs), acceleration_limit=float(acc))
         except (InvalidParameterValueException, InvalidParameterTypeException, ValueError) as exc:
             self.get_logger().fatal(f"bad parameter: {exc}")
@@ -80,7 +89,9 @@ class RetargetNode(Node):
         self.retargeter = Retargeter(config=cfg)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.status = StatusReporter(self)
-        self.latest_state: dict[str, float] | None = None
+        self.latest_state: dict[str, float] | None = None  #: the latest joint state with finite positions
+        #: the joints of the latest joint state that were not finite ("" when it was good): planned from the last good
+        self.bad_state = ""
         self.pub = self.create_publisher(JointTrajectory, TRAJECTORY_TOPIC, RELIABLE_QOS)
         # the retargeting runs on a thread of its own: the executor goes on reading joint states,
         # statuses and newer pose sequences meanwhile
@@ -94,6 +105,8 @@ class RetargetNode(Node):
 
     def on_set_parameters(self, params) -> SetParametersResult:
         values = {p.name: p.value for p in params}
+        if values.get("use_sim_time"):
+            return SetParametersResult(successful=False, reason=f"use_sim_time:=true refused: {USE_SIM_TIME_REASON}")
         vs = values.get("velocity_safety", self.retargeter.config.velocity_safety)
         acc = values.get("acceleration_limit", self.retargeter.config.acceleration_limit)
         if not set(values) & {"velocity_safety", "acceleration_limit"}:
@@ -107,8 +120,13 @@ class RetargetNode(Node):
         return SetParametersResult(successful=True)
 
     def on_joint_state(self, msg: JointState) -> None:
-        if len(msg.position) == len(msg.name):
-            self.latest_state = dict(zip(msg.name, msg.position))
+        if len(msg.position) != len(msg.name):
+            return
+        bad = [n for n, q in zip(msg.name, msg.position) if not math.isfinite(q)]
+        if bad:  # a broken (or spoofed) state is not planned from: the last good one is, and the status says so
+            self.bad_state = ", ".join(bad[:3]) + (f" and {len(bad) - 3} more" if len(bad) > 3 else "")
+            return
+        self.latest_state, self.bad_state = dict(zip(msg.name, msg.position)), ""
 
     def _start(self):
         state = self.latest_state
@@ -134,6 +152,7 @@ class RetargetNode(Node):
     def on_pose_sequence(self, msg: Float32MultiArray) -> None:
         request = pose_sequence_request(msg)
         sentence = self.sentences.sentence(request, wait=SENTENCE_WAIT_S)
+        bad_state = self.bad_state
         try:
             poses = msg_to_pose_sequence(msg)
             start = self._start()
@@ -151,11 +170,16 @@ class RetargetNode(Node):
             return
         traj, route = res.trajectory, res.blend_route
         self.pub.publish(trajectory_to_msg(traj, request=request))
+        state_note = ""
+        if bad_state:
+            state_note = (f"; the latest joint state had non-finite positions ({bad_state}): planned from the last "
+                          f"good one" if start is not None else f"; the joint states had non-finite positions "
+                          f"({bad_state}) and none was good: planned from the first frame")
         self.status.report(
             "retargeted",
             f"{len(poses)} frames -> {len(traj)} points, {traj.duration:.2f} s "
-            f"(slow-down x{res.slowdown:.2f}) in {ms:.1f} ms{BLEND_NOTES[route]}",
-            level=DiagnosticStatus.WARN if route is BlendRoute.IN_COLLISION else None, request=request,
+            f"(slow-down x{res.slowdown:.2f}) in {ms:.1f} ms{BLEND_NOTES[route]}{state_note}",
+            level=DiagnosticStatus.WARN if route is BlendRoute.IN_COLLISION or bad_state else None, request=request,
             sentence=sentence,
             frames=len(poses), points=len(traj), duration_s=f"{traj.duration:.3f}",
             slowdown=f"{res.slowdown:.3f}", repaired_frames=len(res.repaired_frames),

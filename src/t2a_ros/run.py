@@ -23,6 +23,23 @@ def release_freed_memory() -> None:
         pass
 
 
+def name_undeclared_parameters(node) -> None:
+    """Make a set of an undeclared parameter fail with a reason that names it and the node's parameters
+    (rclpy's own check says "Invalid access to undeclared parameter(s): []": it reads its list of names
+    after having used it up)."""
+    from rclpy.exceptions import ParameterNotDeclaredException
+
+    def check(params):
+        unknown = [p.name for p in params if not node.has_parameter(p.name)]
+        if unknown:
+            known = ", ".join(sorted(node.get_parameters_by_prefix("")))
+            raise ParameterNotDeclaredException(f"{', '.join(unknown)} (not a parameter of {node.get_name()}; "
+                                                f"its parameters: {known})")
+        return params
+
+    node.add_pre_set_parameters_callback(check)
+
+
 def subscribes(node, name: str, topic: str) -> bool:
     """Whether a node named ``name`` subscribes to ``topic``, in the ROS graph ``node`` sees."""
     return any(i.node_name == name for i in node.get_subscriptions_info_by_topic(topic))
@@ -74,6 +91,7 @@ def spin_node(factory: Callable[[], "rclpy.node.Node"], args=None, name: str | N
                 rclpy.logging.get_logger(name).fatal(f"cannot start: {exc}")
                 return EXIT_DOMAIN_TAKEN
         node = factory()
+        name_undeclared_parameters(node)
         building[0] = False
         if stop[0]:
             raise KeyboardInterrupt
