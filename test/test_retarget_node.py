@@ -311,7 +311,8 @@ def test_a_non_finite_joint_state_is_not_planned_from_the_last_good_one_is(node_
     from sensor_msgs.msg import JointState
 
     node, proc, pose_pub, state_pub, got = node_io
-    good = np.linspace(-0.3, 0.3, 14)
+    lim = load_baxter(with_collision=False).limits.subset(ARM_JOINTS)
+    good = np.clip(np.linspace(-0.3, 0.3, 14), lim.lower, lim.upper)
     bad = good.copy()
     bad[ARM_JOINTS.index("right_e1")] = math.nan
     for q in (good, bad):
