@@ -231,6 +231,15 @@ def test_out_of_range_parameters_at_start_up_exit_2(launch, param, words):
     assert "cannot start" in out and words in out, out
 
 
+@pytest.mark.parametrize("display, words", [("", "no display: DISPLAY is not set"),
+                                            (":97", "cannot connect to the X server of DISPLAY=':97'")])
+def test_gui_without_a_display_exits_2_with_the_reason(launch, display, words):
+    proc = launch("t2a_ros.bridge_node", "--ros-args", "-p", "gui:=true", env={"DISPLAY": display})
+    assert wait_exit(proc) == 2, proc.output()
+    out = proc.output()
+    assert "cannot start: gui: " in out and words in out and "Traceback" not in out, out
+
+
 def test_parameters_take_effect_at_run_time_or_are_refused(ros_node, launch):
     proc = start(launch)
     probe = Probe(ros_node)
@@ -253,7 +262,7 @@ def test_parameters_take_effect_at_run_time_or_are_refused(ros_node, launch):
                                ("real_time", False, "read-only"), ("start_pose", "tucked", "read-only"),
                                ("rate", 5000.0, "out of range"), ("rate", math.nan, "out of range"),
                                ("use_sim_time", True, "cannot change at run time"),
-                               ("rate", "fast", "")]:
+                               ("rate", "fast", ""), ("rates", 10.0, "rates (not a parameter of baxter_bridge")]:
         (res,) = set_params(ros_node, **{name: value})
         assert not res.successful and words in res.reason, (name, value, res.reason)
     probe.states.clear()
@@ -309,3 +318,48 @@ def test_twenty_preemptions_at_random_moments_none_aborts_tracking_within_0_05_r
     assert [s["outcome"] for s in done] == ["preempted"] * n + ["succeeded"], [(s["outcome"], s["reason"]) for s in done]
     assert max(errors) < 0.05, errors
     assert not any(s["stage"] == "rejected" for s in probe.status), probe.status
+
+
+def test_a_stale_stamp_is_named_and_unknown_request_ids_are_not_waited_for(ros_node, launch):
+    """A trajectory stamped an hour ago starts on arrival and its executing status says the stamp was stale.
+    Then 50 trajectories with request ids no language node gave, 20 ms apart: the bridge does not wait
+    SENTENCE_WAIT_S for each one's sentence (it did: 917 of 1,000 were superseded before they were checked),
+    so nearly all are checked and run."""
+    from t2a_ros.interface import SENTENCE_WAIT_S, status_requests
+
+    proc = start(launch)
+    probe = Probe(ros_node)
+    probe.wait_ready(proc)
+    q0 = probe.position("right_w2")
+    now = ros_node.get_clock().now().nanoseconds * 1e-9
+    probe.send(["right_w2"], [(0.5, [q0 + 0.1], [])], stamp=_stamp(now - 3600.0))
+    ex = probe.wait_stage("executing", timeout=15)
+    assert re.search(r"stamped 360\d\.\d+ s in the past, t=\d+\.\d+ s: a stale stamp, started on arrival",
+                     ex["message"]), ex
+    assert ex["level"] == DiagnosticStatus.WARN
+    assert probe.wait_stage("done", timeout=15)["outcome"] == "succeeded"
+    from builtin_interfaces.msg import Duration
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    n = 50
+    probe.status.clear()
+    t0 = time.monotonic()
+    for k in range(n):
+        msg = JointTrajectory(joint_names=["right_w2"], points=[JointTrajectoryPoint(
+            positions=[q0 + 0.002 * (k + 1)], time_from_start=Duration(nanosec=200_000_000))])
+        msg.header.frame_id = f"request:f00d{k:02d}-{k + 1}"
+        probe.pub.publish(msg)
+        probe.spin_for(0.02)
+    ids = {f"f00d{k:02d}-{k + 1}" for k in range(n)}
+
+    def ended():
+        return {r for s in probe.status if s["stage"] in ("done", "superseded", "rejected")
+                for r in status_requests(s)} & ids
+
+    assert spin_until(ros_node, lambda: ended() == ids, 20), probe.status[-5:]
+    took = time.monotonic() - t0
+    superseded = {r for s in probe.status if s["stage"] == "superseded" for r in status_requests(s)} & ids
+    executed = {s["request"] for s in probe.status if s["stage"] == "executing"} & ids
+    print(f"{n} trajectories of unknown request ids, 20 ms apart: {len(executed)} executed, {len(superseded)} "
+          f"superseded, all ended {took:.1f} s after the first")
+    assert len(executed) >= n - 10 and took < n * 0.02 + 5 * SENTENCE_WAIT_S, (len(executed), len(superseded), took)

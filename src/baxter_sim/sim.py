@@ -43,7 +43,7 @@ import numpy as np
 
 from .contacts import SelfContact, SelfContactReport
 from .executor import TrajectoryEvent, TrajectoryExecutor
-from .native import captured_stdout
+from .native import captured_stdout, display_problem
 from .native import pybullet as p
 from .poses import resolve_pose
 from .robot import joint_limits
@@ -94,6 +94,8 @@ class BaxterSim:
         self.gravity_compensation = gravity_compensation
         #: what pybullet's C library printed while connecting and loading the URDF (see baxter_sim.native)
         self.native_output: list[str] = []
+        if gui and (problem := display_problem()):
+            raise ValueError(f"gui: {problem}")
         with captured_stdout(self.native_output):
             self._client = p.connect(p.GUI if gui else p.DIRECT)
             if self._client >= 0:

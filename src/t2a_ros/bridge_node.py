@@ -53,7 +53,8 @@ publishes the joint states between steps; a reporter thread turns its trajectory
 statuses (so that reporting never delays a physics step); trajectories are checked on a thread
 of their own; the executor only handles incoming messages.
 A trajectory whose ``header.stamp`` is zero starts now; a stamp in the future (in the clock
-in use) delays the start; a stamp in the past starts it now. The start is fixed on the
+in use) delays the start; a stamp in the past starts it now, and one more than
+:data:`STALE_STAMP_S` s old is named in its ``executing`` status (WARN), as a stale stamp. The start is fixed on the
 simulation's own clock when the trajectory arrives, so nothing that happens to a ROS clock
 later can hold it back; the clock in use cannot change while the node runs.
 """
@@ -91,6 +92,8 @@ from .status import SentenceBook, StatusReporter, SupersededReports
 
 #: s: a trajectory stamped farther ahead than this is rejected
 SCHEDULE_HORIZON = 60.0
+#: s: a trajectory stamped longer ago than this starts on arrival, and its executing status says the stamp was stale
+STALE_STAMP_S = 0.5
 #: why the bridge refuses ``use_sim_time`` other than through ``sim_time`` (at start-up: exit 2; at run time: refused)
 USE_SIM_TIME_REASON = ("the bridge is the simulation and its clock: start it with sim_time:=true to stamp "
                        f"messages with the sim time and publish {CLOCK_TOPIC} (use_sim_time:=true alone would "
@@ -158,6 +161,7 @@ class BridgeNode(Node):
         # sim.execute, so the physics thread's report of the start finds it
         self._req_lock = threading.Lock()
         self._requests: dict[int, str] = {}
+        self._notes: dict[int, str] = {}  #: trajectory id -> what its executing status adds (a stale stamp)
         self.pub_states = self.create_publisher(JointState, self.JOINT_STATES_TOPIC, TOPIC_QOS[JOINT_STATES_TOPIC])
         self.pub_clock = (self.create_publisher(Clock, self.CLOCK_TOPIC, TOPIC_QOS[CLOCK_TOPIC])
                           if self.sim_time else None)
@@ -269,9 +273,13 @@ class BridgeNode(Node):
                                       f"{SCHEDULE_HORIZON:g} s")
             check = self.sim.check_motion(traj, check_collisions=self.check_collisions)
             start = self.sim.time + ahead if ahead > 0 else None
+            note = (f" (stamped {-ahead:.3f} s in the past, t={stamp:.3f} s: a stale stamp, started on arrival)"
+                    if ahead < -STALE_STAMP_S else "")
             with self._req_lock:
                 tid = self.sim.execute(traj, start_time=start, tolerances=DEFAULT_TOLERANCES, from_setpoint=True)
                 self._requests[tid] = req["request"]
+                if note:
+                    self._notes[tid] = note
                 while len(self._requests) > 100:  # ended ones are removed; this bounds the rest
                     del self._requests[next(iter(self._requests))]
             self.get_logger().debug(f"trajectory {tid}: checked {check['path_points']} path points "
@@ -325,10 +333,12 @@ class BridgeNode(Node):
             self.follow.on_event(ev)
         with self._req_lock:
             request = self._requests.get(ev.id, "") if ev.kind == "started" else self._requests.pop(ev.id, "")
+            note = self._notes.pop(ev.id, "") if ev.kind == "started" else ""
         req = self._request(request)
         if ev.kind == "started":
             self.status.report("executing", f"executing trajectory {ev.id}: {ev.info['points']} points, "
-                                             f"{ev.info['duration']:.2f} s", trajectory=ev.id, **req)
+                                             f"{ev.info['duration']:.2f} s{note}", trajectory=ev.id,
+                               level=DiagnosticStatus.WARN if note else None, **req)
             return
         if ev.info.get("before_start"):
             self.status.report("done", f"trajectory {ev.id} replaced before it started", trajectory=ev.id,

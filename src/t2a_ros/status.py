@@ -22,7 +22,7 @@ from rclpy.node import Node
 # STATUS_QOS is also imported from here by the tests' status readers
 from t2a_ros.interface import (LANGUAGE_NODE, OUTCOME_KEY, OUTCOMES, REASON_KEY, REQUEST_KEY, REQUESTS_KEY,
                                SENTENCE_KEY, SENTENCE_SHOWN, STAGE_KEY, STAGES, STATUS_QOS, STATUS_READER_QOS,
-                               STATUS_TOPIC, Stage)
+                               STATUS_TOPIC, Stage, status_requests)
 
 #: stages reported at WARN unless a level is given
 _WARN_STAGES = (Stage.SUPERSEDED,)
@@ -147,7 +147,10 @@ class SentenceBook:
     publishes the request's pose sequence, so a downstream node normally knows the sentence
     by the time its message arrives; statuses of different writers may arrive in any order,
     so :meth:`sentence` can wait a moment for it (from a thread other than the executor's, which
-    fills the book: a node's work thread). Thread-safe.
+    fills the book: a node's work thread). It waits only for an id the language node may still
+    report: one of a language node whose statuses it has seen (the ``<start>`` part) and numbered
+    after the newest it has seen from it (one writer's statuses arrive in order). An unknown id
+    (a fuzz, a tool's own trajectory) is not waited for. Thread-safe.
     """
 
     SIZE = 1000
@@ -155,11 +158,26 @@ class SentenceBook:
     def __init__(self, node: Node, topic: str = STATUS_TOPIC):
         self._cond = threading.Condition()
         self._book: OrderedDict[str, str] = OrderedDict()
+        #: a language node's start id -> the newest request number seen of it
+        self._newest: dict[str, int] = {}
         node.create_subscription(DiagnosticStatus, topic, self._on_status, STATUS_READER_QOS)
+
+    @staticmethod
+    def _split(request: str) -> tuple[str, int]:
+        start, _, k = request.rpartition("-")
+        return (start, int(k)) if k.isdigit() else ("", -1)
 
     def _on_status(self, msg: DiagnosticStatus) -> None:
         v = status_values(msg)
         request, sentence = v.get(REQUEST_KEY, ""), v.get(SENTENCE_KEY, "")
+        if msg.name == LANGUAGE_NODE:
+            with self._cond:
+                for r in status_requests(v):
+                    start, k = self._split(r)
+                    if start and k > self._newest.get(start, -1):
+                        self._newest[start] = k
+                        if len(self._newest) > 100:  # restarted language nodes: keep the recent ones
+                            del self._newest[next(iter(self._newest))]
         if request and (sentence or msg.name == LANGUAGE_NODE):
             self.add(request, sentence)
 
@@ -175,6 +193,8 @@ class SentenceBook:
         """The request's sentence; "" for no request, or one not learnt (within ``wait`` s)."""
         if not request:
             return ""
+        start, k = self._split(request)
         with self._cond:
-            self._cond.wait_for(lambda: request in self._book, timeout=wait)
+            if request not in self._book and k > self._newest.get(start, k):  # it may still come
+                self._cond.wait_for(lambda: request in self._book, timeout=wait)
             return self._book.get(request, "")
