@@ -36,6 +36,7 @@ TYPES = {
     "/baxter/joint_states": "sensor_msgs/msg/JointState",
 }
 SENTENCE = "a man is waving his hand"
+SAID = "a man raises both arms"  #: sent by say, in a process of its own
 
 
 def read_mcap(path):
@@ -103,6 +104,11 @@ def test_record_a_real_run_and_read_it_back(launch, ros_node, tmp_path):
     assert spin_until(ros_node, lambda: probe.stage("baxter_bridge", "done") or probe.stage("t2a_language", "rejected"),
                       40), "no done status from the bridge:\n" + nodes["bridge_node"].output()[-2000:]
     assert probe.stage("baxter_bridge", "done"), [status_values(m) for m in probe.got["/t2a/status"]]
+    # say, a new process, publishes once every subscriber the graph lists is matched (the recorder too: the topic
+    # is volatile, and say used to publish once the language node alone had matched: 1 of 2 sentences was lost)
+    said = subprocess.run([sys.executable, "-m", "t2a_ros.say", SAID, "--timeout", "30", "-q"], capture_output=True,
+                          text=True, timeout=60, cwd=str(REPO))
+    assert said.returncode == 0, said.stdout + said.stderr
     spin_until(ros_node, lambda: False, 0.5)  # the last statuses and the robot at rest
     code = rec.stop(signal.SIGINT, timeout=15)
     wall1 = time.time_ns()
@@ -122,20 +128,25 @@ def test_record_a_real_run_and_read_it_back(launch, ros_node, tmp_path):
         assert f"{topic}" in printed  # the summary names every topic
 
     # the values that were published
-    assert [d.data for _, d in msgs["/t2a/sentence"]] == [SENTENCE]
-    (_, poses), = msgs["/t2a/pose_sequence"]
+    # say's sentence: on the topic (after every listed subscriber, the recorder too, matched), or as a Perform goal
+    # where the language node serves the action, whose request the recorded statuses carry
+    recorded = [d.data for _, d in msgs["/t2a/sentence"]]
+    assert recorded in ([SENTENCE, SAID], [SENTENCE]), recorded
+    assert SAID in recorded or any(d.name == "t2a_language" and {kv.key: kv.value for kv in d.values}.get("sentence")
+                                   == SAID for _, d in msgs["/t2a/status"]), recorded
+    poses = next(d for _, d in msgs["/t2a/pose_sequence"])
     dims = [(d.label, d.size, d.stride) for d in poses.layout.dim]
     assert dims[:2] == [("frame", 32, 32 * 24), ("pose", 24, 24)], dims
     assert len(dims) == 3 and dims[2][0].startswith("request:") and dims[2][1:] == (1, 1), dims  # the request id
     assert len(poses.data) == 32 * 24
-    heard = probe.got["/t2a/pose_sequence"][-1]
+    heard = probe.got["/t2a/pose_sequence"][0]
     np.testing.assert_array_equal(np.asarray(poses.data, np.float32), np.asarray(heard.data, np.float32))
     def points(markers):  # the skeleton animates at 10 fps: frames by the stamp of their markers
         return [[(p.x, p.y, p.z) for p in m.points] for m in markers.markers]
     skeletons = {stamp_ns(d.markers[0].header.stamp): points(d) for _, d in msgs["/t2a/skeleton"]}
     heard = [(stamp_ns(m.markers[0].header.stamp), points(m)) for m in probe.got["/t2a/skeleton"]]
     assert heard and all(skeletons.get(s) == p for s, p in heard[:-2])  # the last ones may come after the stop
-    (_, traj), = msgs["/baxter/joint_trajectory"]
+    traj = msgs["/baxter/joint_trajectory"][-1][1]
     heard = probe.got["/baxter/joint_trajectory"][-1]
     assert list(traj.joint_names) == list(heard.joint_names)
     assert len(traj.points) == len(heard.points)
@@ -172,6 +183,7 @@ def test_record_a_real_run_and_read_it_back(launch, ros_node, tmp_path):
           f"{size / 1e6:.2f} MB; test {time.monotonic() - t_start:.0f} s")
 
 
+@pytest.mark.ros
 def _record(*args, timeout=30):
     return subprocess.run([sys.executable, "-m", "t2a_ros.record", *map(str, args)], capture_output=True,
                           text=True, timeout=timeout, cwd=str(REPO))

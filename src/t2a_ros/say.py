@@ -7,7 +7,8 @@ Waits (``--wait`` s) for the language node to subscribe to ``/t2a/sentence``, fo
 joint state on ``/baxter/joint_states`` and for a ``/t2a/status`` writer of each suite node,
 found by name in the ROS graph (the names in :mod:`t2a_ros.interface`), publishes the
 sentence once (as a ``t2a_interfaces/action/Perform`` goal where the language node serves that
-action, so that Ctrl-C cancels it and the robot stops; else on the topic), then follows ``/t2a/status`` (accepted -> generated -> retargeted ->
+action, so that Ctrl-C cancels it and the robot stops; else on the topic, after every subscriber of
+``/t2a/sentence`` the graph lists, a recorder too, is matched: the topic is volatile), then follows ``/t2a/status`` (accepted -> generated -> retargeted ->
 executing -> done) and the joint states, printing each step and a summary: time to the
 first motion, the trajectory's duration and slow-down factor (from the retarget node's
 status), the tracking error (from the bridge's) and every joint that moved, by how much.
@@ -65,6 +66,9 @@ _HANDOVER = {RETARGET: (LANGUAGE, "generated"), BRIDGE: (RETARGET, "retargeted")
 HOLD_S = 1.0
 #: s: how long, once the suite's topics are up, to wait for the Perform action server to be discovered
 PERFORM_DISCOVERY_S = 1.0
+#: s: how long :meth:`SentenceFollower.send` waits for every subscriber of the sentence topic in the graph to be
+#: matched to its writer (the topic is volatile: a recorder listed but not matched yet would miss the sentence)
+SUBSCRIBERS_WAIT_S = 2.0
 #: the stages that end a request other than the bridge's done
 ENDING_STAGES = tuple(st for st in FINAL_STAGES if st != "done")
 
@@ -307,9 +311,18 @@ class SentenceFollower:
         """:meth:`send` sends a Perform goal (the language node serves the action), not a topic message."""
         return self.perform is not None and self.perform.server_is_ready()
 
+    def subscribers_matched(self, timeout: float = SUBSCRIBERS_WAIT_S) -> bool:
+        """Wait (at most ``timeout`` s) until every subscriber of the sentence topic that the ROS graph lists is
+        matched to our writer (a recorder, a viewer, the language node)."""
+        return self.spin_until(lambda: self.pub.get_subscription_count() >= self.node.count_subscribers(SENTENCE_TOPIC),
+                               timeout)
+
     def send(self, sentence: str, seed: int = -1) -> Outcome:
-        """Send ``sentence`` (a Perform goal where the action is served, else a message on the sentence topic;
-        ``seed`` only with the action) and start watching the joint states; follow it with :meth:`follow`."""
+        """Send ``sentence`` (a Perform goal where the action is served, else a message on the sentence topic, once
+        every listed subscriber is matched: :meth:`subscribers_matched`; ``seed`` only with the action) and start
+        watching the joint states; follow it with :meth:`follow`."""
+        if not self.uses_action:
+            self.subscribers_matched()
         o = Outcome(sentence=sentence, joint_names=self.joint_names)
         moving = self.last_v is not None and float(np.max(np.abs(self.last_v))) > REST_VELOCITY
         if moving:  # an earlier trajectory is still running: its motion is not ours
