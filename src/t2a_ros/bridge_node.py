@@ -244,7 +244,8 @@ class BridgeNode(Node):
         try:
             request, _, points = trajectory_header(data)
             if len(data) > MAX_TRAJECTORY_BYTES:
-                raise TrajectoryError(f"trajectory is {len(data)} bytes serialized; the limit is {MAX_TRAJECTORY_BYTES}")
+                raise TrajectoryError(f"trajectory is {len(data)} bytes serialized; the limit is "
+                                      f"{MAX_TRAJECTORY_BYTES}")
             if points > MAX_POINTS:
                 raise TrajectoryError(f"trajectory has {points} points; the limit is {MAX_POINTS}")
             msg = deserialize_message(data, JointTrajectory)

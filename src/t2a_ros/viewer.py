@@ -29,8 +29,9 @@ import numpy as np
 
 from t2a_model.pose import BONES, pose_to_joints
 from t2a_ros.interface import (FINAL_STAGES, JOINT_STATES_LATEST_QOS, JOINT_STATES_TOPIC, OUTCOME_KEY, POSE_TOPIC,
-                               REASON_KEY, RELIABLE_QOS, REQUEST_KEY, SENTENCE_KEY, SENTENCE_SHOWN, SENTENCE_TOPIC,
-                               STAGE_KEY, STATUS_QOS, STATUS_TOPIC, VIEWER_NODE, Stage)
+                               REASON_KEY, RELIABLE_QOS, REQUEST_KEY, REQUESTS_KEY, SENTENCE_KEY, SENTENCE_SHOWN,
+                               SENTENCE_TOPIC, STAGE_KEY, STATUS_QOS, STATUS_TOPIC, VIEWER_NODE, Stage,
+                               status_requests)
 
 DEFAULT_HOST = "127.0.0.1"  #: localhost only unless asked otherwise
 DEFAULT_PORT = 8080
@@ -84,6 +85,11 @@ class RequestLog:
         self.entries: OrderedDict[str, RequestEntry] = OrderedDict()
 
     def add(self, values: dict[str, str]) -> RequestEntry | None:
+        if values.get(REQUESTS_KEY) and not values.get(REQUEST_KEY):  # a batch status: each of its requests
+            last = None
+            for r in status_requests(values):
+                last = self.add({**values, REQUEST_KEY: r, REQUESTS_KEY: ""})
+            return last
         stage = values.get(STAGE_KEY, "")
         request = values.get(REQUEST_KEY, "") or (f"(no id) {values.get(SENTENCE_KEY, '')}" if stage else "")
         if not request:
