@@ -203,6 +203,23 @@ def test_twenty_preemptions_at_random_moments_hand_over_within_the_limits(fresh)
     assert peak_acc < 1.5 * HANDOVER_ACCELERATION + 1.0  # the random trajectories' own peaks are below 4 rad/s^2
 
 
+def test_a_trajectory_from_rest_keeps_its_timing(fresh):
+    """The hand-over lengthens only what the current velocity adds: from rest, a trajectory that asks for more
+    than the hand-over's 4 rad/s^2 (0.2 rad in 0.3 s, rest to rest: 13 rad/s^2) runs on its own times."""
+    from baxter_sim.executor import HANDOVER_ACCELERATION
+
+    q0 = fresh.positions(["right_e1"])[0]
+    assert 6 * 0.2 / 0.3**2 > 3 * HANDOVER_ACCELERATION  # a rest-to-rest cubic's peak acceleration, 6 d / h^2
+    for from_setpoint, t, q in ((False, [0.3], [q0 + 0.2]), (True, [0.0, 0.3], [q0, q0 + 0.2])):
+        tr = traj(["right_e1"], q, t, v=[0.0] * len(t))
+        fresh.execute(tr, from_setpoint=from_setpoint)
+        plan = fresh.executor.plan
+        assert plan.t[-1] - plan.t[0] == pytest.approx(0.3, abs=1e-12)
+        fresh.run_until_idle()
+        fresh.execute(traj(["right_e1"], [q0], [1.0], v=[0.0]))
+        fresh.run_until_idle()
+
+
 def test_delayed_start_waits(fresh):
     q0 = fresh.positions(["head_pan"])[0]
     fresh.execute(traj(["head_pan"], [0.5], [0.5]), start_time=fresh.time + 0.3)

@@ -9,9 +9,10 @@ No pybullet: :class:`baxter_sim.sim.BaxterSim` steps the physics and calls it.
   the controller does), or replaced by the current setpoint with ``from_setpoint``.
 * The hand-over is within the limits: where the first segment from the current setpoint would
   need more than the joints' velocity limits or :data:`HANDOVER_ACCELERATION` (a robot moving
-  fast, a new plan that starts at rest), it is lengthened until it does not, and the rest of the
-  trajectory comes that much later (:func:`handover_knots`). The robot then keeps tracking as it
-  does a single trajectory.
+  fast, a new plan that starts at rest) -- and more than the trajectory's own first segment needs --
+  it is lengthened until it does not, and the rest of the trajectory comes that much later
+  (:func:`handover_knots`). The robot then keeps tracking as it does a single trajectory; a
+  trajectory started from rest keeps its timing.
 * Joints not named in a trajectory hold their setpoint; the last point is held when it ends.
 * :class:`~baxter_sim.safety.Tolerances`: a trajectory whose tracking leaves its path tolerance,
   or that does not reach its goal in time, is aborted, and the robot holds where it is.
@@ -42,23 +43,28 @@ _HANDOVER_STEP = 1.05
 _HANDOVER_MAX_STEPS = 200  #: at most about 17,000 times its length
 
 
-def handover_knots(t: np.ndarray, q: np.ndarray, v: np.ndarray | None, vmax: np.ndarray,
+def handover_knots(t: np.ndarray, q: np.ndarray, v: np.ndarray | None, vmax: np.ndarray, own: tuple,
                    amax: float = HANDOVER_ACCELERATION) -> np.ndarray:
     """Knot times ``t`` (K,) with the first segment (from the current setpoint, knot 0, to knot 1)
-    lengthened until its Hermite curve stays within ``vmax`` (J,) and ``amax`` rad/s^2, and every
-    later knot shifted by as much. Segments with no velocities (linear) and first segments already
-    within the limits are left alone (returned unchanged)."""
+    lengthened until its Hermite curve needs no more velocity than ``vmax`` (J,) and no more acceleration
+    than ``amax`` rad/s^2 -- or than the trajectory's own first segment needs, from ``own`` = (position,
+    velocity) (J,) of its own start (its first point, or the setpoint at rest): a hand-over never slows down
+    what the trajectory itself asks for -- and every later knot shifted by as much. Segments with no
+    velocities (linear) and first segments already within those bounds are left alone (returned unchanged)."""
     if v is None or len(t) < 2:
         return t
     h0 = float(t[1] - t[0])
     if h0 <= 0:
         return t
     qs, vs = q[:2], v[:2]
-    vlim = np.maximum(vmax, np.abs(vs).max(axis=0)) + 1e-9  # an end above a limit cannot be helped here
+    own_v, own_a = segment_peaks(np.vstack([own[0], q[1]]), np.vstack([own[1], v[1]]), np.array([h0]))
+    tol = 1 + 1e-6
+    vlim = np.maximum.reduce([vmax, np.abs(vs).max(axis=0), own_v[0]]) * tol + 1e-9
+    alim = np.maximum(amax, own_a[0]) * tol + 1e-9
     h = h0
     for _ in range(_HANDOVER_MAX_STEPS):
         peak_v, peak_a = segment_peaks(qs, vs, np.array([h]))
-        if np.all(peak_v[0] <= vlim) and np.all(peak_a[0] <= amax):
+        if np.all(peak_v[0] <= vlim) and np.all(peak_a[0] <= alim):
             break
         h *= _HANDOVER_STEP
     if h == h0:
@@ -161,18 +167,20 @@ class TrajectoryExecutor:
         trajectory makes from the setpoint ``q_des``, ``v_des`` (all joints), hand-over included."""
         t_rel = traj.times
         q, v = traj.positions, (traj.velocities if has_velocities(traj) else None)
-        if t_rel[0] > 0:  # a first segment from the current setpoint
+        if t_rel[0] > 0:  # a first segment from the current setpoint (its own start: the setpoint at rest)
+            own = (q_des[idx], np.zeros(len(idx)))
             t_rel = np.concatenate([[0.0], t_rel])
             q = np.vstack([q_des[idx], q])
             if v is not None:
                 v = np.vstack([v_des[idx], v])
-        elif from_setpoint:
+        elif from_setpoint:  # its own start: its first point
+            own = (q[0], v[0] if v is not None else None)
             q = np.vstack([q_des[idx], q[1:]])
             if v is not None:
                 v = np.vstack([v_des[idx], v[1:]])
         else:
             return t_rel, q, v  # the first point taken as is: no segment from the setpoint
-        return handover_knots(t_rel, q, v, self.max_velocity[idx]), q, v
+        return handover_knots(t_rel, q, v, self.max_velocity[idx], own), q, v
 
     def _start(self, traj: Trajectory, tid: int, now: float, tolerances: Tolerances | None, from_setpoint: bool,
                q_meas: np.ndarray) -> None:
