@@ -461,6 +461,9 @@ def test_language_node_killed_and_restarted_while_bridge_publishes(suite):
     suite.wait(lambda: "loaded" in new.output() or not new.alive(), 60, "the restarted language node")
     assert new.alive(), new.output()
     sentence = "a man is jumping"
+    # from rest: a trajectory that preempts a running one starts later by its hand-over (baxter_sim.executor),
+    # and the tracking below is measured against the message's own times
+    suite.wait_still()
     n_traj = len(suite.trajectories)
     for attempt in range(10):  # the new node's subscription may take a moment to match
         t0 = suite.say(sentence)
