@@ -7,12 +7,14 @@ No pybullet: :class:`baxter_sim.sim.BaxterSim` steps the physics and calls it.
 * The first segment starts from the current setpoint (position and velocity), so a new trajectory
   replaces a running one without a jump. A first point at ``time_from_start`` 0 is taken as is (as
   the controller does), or replaced by the current setpoint with ``from_setpoint``.
-* The hand-over is within the limits: where the first segment from the current setpoint would
-  need more than the joints' velocity limits or :data:`HANDOVER_ACCELERATION` (a robot moving
-  fast, a new plan that starts at rest) -- and more than the trajectory's own first segment needs --
-  it is lengthened until it does not, and the rest of the trajectory comes that much later
-  (:func:`handover_knots`). The robot then keeps tracking as it does a single trajectory; a
-  trajectory started from rest keeps its timing.
+* A plan from a state (a first point at 0 replaced by the setpoint, ``from_setpoint``: the retarget
+  node's, planned from a joint state while the robot moves) is handed over within the limits: where
+  its first segment from the current setpoint would need more than the joints' velocity limits or
+  :data:`HANDOVER_ACCELERATION` (a robot moving fast, a plan that starts at rest) -- and more than
+  the trajectory's own first segment needs -- it is lengthened until it does not, and the rest
+  comes that much later (:func:`handover_knots`). The robot then keeps tracking as it does a
+  single trajectory; from rest a trajectory keeps its timing. A trajectory whose first point is
+  ahead (``time_from_start`` > 0: be there then, a hold) keeps its timing, as in the controller.
 * Joints not named in a trajectory hold their setpoint; the last point is held when it ends.
 * :class:`~baxter_sim.safety.Tolerances`: a trajectory whose tracking leaves its path tolerance,
   or that does not reach its goal in time, is aborted, and the robot holds where it is.
@@ -167,13 +169,13 @@ class TrajectoryExecutor:
         trajectory makes from the setpoint ``q_des``, ``v_des`` (all joints), hand-over included."""
         t_rel = traj.times
         q, v = traj.positions, (traj.velocities if has_velocities(traj) else None)
-        if t_rel[0] > 0:  # a first segment from the current setpoint (its own start: the setpoint at rest)
-            own = (q_des[idx], np.zeros(len(idx)))
-            t_rel = np.concatenate([[0.0], t_rel])
+        if t_rel[0] > 0:  # a first segment from the current setpoint, on the trajectory's own timing (JTC's:
+            t_rel = np.concatenate([[0.0], t_rel])  # "be there at t"; a hold stops the robot in its own time)
             q = np.vstack([q_des[idx], q])
             if v is not None:
                 v = np.vstack([v_des[idx], v])
-        elif from_setpoint:  # its own start: its first point
+            return t_rel, q, v
+        if from_setpoint:  # a plan from a (recent) state: its own start is its first point; hand over within limits
             own = (q[0], v[0] if v is not None else None)
             q = np.vstack([q_des[idx], q[1:]])
             if v is not None:
