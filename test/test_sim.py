@@ -13,7 +13,8 @@ from baxter_sim.robot import ARM_JOINTS, joint_limits
 from baxter_sim.poses import resolve_pose
 from baxter_sim.runner import RealTimeRunner
 from baxter_sim.safety import DEFAULT_TOLERANCES, PATH_RESOLUTION
-from baxter_sim.sim import BaxterSim, _Plan
+from baxter_sim.executor import Plan
+from baxter_sim.sim import BaxterSim
 from baxter_sim.trajectory import Trajectory
 from baxter_sim.validate import TrajectoryError, validate_trajectory
 from motions import random_trajectory
@@ -101,7 +102,7 @@ def test_invalid_trajectory_changes_nothing(fresh):
 def test_cubic_hermite_hits_knots_and_velocities():
     q = np.array([[0.0], [1.0], [0.5]])
     v = np.array([[0.0], [2.0], [0.0]])
-    pl = _Plan(1, None, np.array([0]), np.array([0.0, 1.0, 2.0]), q, v)
+    pl = Plan(1, None, np.array([0]), np.array([0.0, 1.0, 2.0]), q, v)
     for t, qq, vv in [(0.0, 0.0, 0.0), (1.0, 1.0, 2.0), (2.0, 0.5, 0.0)]:
         a, b = pl.sample(t)
         assert a[0] == pytest.approx(qq) and b[0] == pytest.approx(vv)
@@ -110,7 +111,7 @@ def test_cubic_hermite_hits_knots_and_velocities():
     for t in (0.3, 1.4):
         num = (pl.sample(t + eps)[0] - pl.sample(t - eps)[0]) / (2 * eps)
         assert pl.sample(t)[1][0] == pytest.approx(num[0], rel=1e-5)
-    linear = _Plan(1, None, np.array([0]), np.array([0.0, 2.0]), np.array([[0.0], [1.0]]), None)
+    linear = Plan(1, None, np.array([0]), np.array([0.0, 2.0]), np.array([[0.0], [1.0]]), None)
     assert linear.sample(0.5)[0][0] == pytest.approx(0.25) and linear.sample(0.5)[1][0] == pytest.approx(0.5)
     assert linear.sample(5.0)[1][0] == 0.0  # held at the end
 
@@ -168,6 +169,55 @@ def test_preemption_starts_from_the_current_setpoint(fresh):
     assert kinds[:3] == [(kinds[0][0], "started"), (kinds[0][0], "preempted"), (kinds[0][0] + 1, "started")]
     fresh.run_until_idle()
     assert fresh.positions(["right_e1"])[0] == pytest.approx(0.3, abs=0.01)
+
+
+def test_twenty_preemptions_at_random_moments_hand_over_within_the_limits(fresh):
+    """Each new trajectory is planned as the retarget node plans: from a measured state 30-150 ms old, starting at
+    rest there, while the robot moves; it replaces the running one 0.3-1.5 s in. The hand-over starts from the
+    current setpoint and velocity and stays within the limits: none aborts, tracking stays within 0.05 rad (without
+    the lengthened first segment: up to 0.14 rad)."""
+    from baxter_sim.executor import HANDOVER_ACCELERATION
+
+    rng = np.random.default_rng(0)
+    idx = [LIMITS.index(n) for n in ARM_JOINTS]
+    hist, worst, peak_acc = [], 0.0, 0.0
+    dt = fresh.time_step
+    for _ in range(21):  # the first is not a preemption
+        back = int(rng.uniform(0.03, 0.15) / dt)
+        start = hist[-back] if len(hist) > back else fresh.positions(ARM_JOINTS)
+        tr = random_trajectory(rng, start=start, speed_fraction=0.8, knots=4, knot_spacing=0.8)
+        fresh.check_motion(tr, check_collisions=False)
+        fresh.execute(tr, tolerances=DEFAULT_TOLERANCES, from_setpoint=True)
+        v_prev = fresh.setpoint()[1][idx]
+        for _ in range(int(rng.uniform(0.3, 1.5) / dt)):
+            fresh.step()
+            hist.append(fresh.positions(ARM_JOINTS))
+            q_sp, v_sp = fresh.setpoint()
+            worst = max(worst, float(np.abs(fresh.positions()[idx] - q_sp[idx]).max()))
+            peak_acc = max(peak_acc, float(np.abs(v_sp[idx] - v_prev).max()) / dt)
+            v_prev = v_sp[idx]
+    ends = [e for e in fresh.take_events() if e.kind != "started"]
+    print(f"20 preemptions: tracking error max {worst:.4f} rad; setpoint acceleration max {peak_acc:.2f} rad/s^2")
+    assert [e.kind for e in ends] == ["preempted"] * 20, [(e.kind, e.info.get("reason")) for e in ends]
+    assert worst < 0.05 and max(e.info["max_error"] for e in ends) < 0.05
+    assert peak_acc < 1.5 * HANDOVER_ACCELERATION + 1.0  # the random trajectories' own peaks are below 4 rad/s^2
+
+
+def test_a_trajectory_from_rest_keeps_its_timing(fresh):
+    """The hand-over lengthens only what the current velocity adds: from rest, a trajectory that asks for more
+    than the hand-over's 4 rad/s^2 (0.2 rad in 0.3 s, rest to rest: 13 rad/s^2) runs on its own times."""
+    from baxter_sim.executor import HANDOVER_ACCELERATION
+
+    q0 = fresh.positions(["right_e1"])[0]
+    assert 6 * 0.2 / 0.3**2 > 3 * HANDOVER_ACCELERATION  # a rest-to-rest cubic's peak acceleration, 6 d / h^2
+    for from_setpoint, t, q in ((False, [0.3], [q0 + 0.2]), (True, [0.0, 0.3], [q0, q0 + 0.2])):
+        tr = traj(["right_e1"], q, t, v=[0.0] * len(t))
+        fresh.execute(tr, from_setpoint=from_setpoint)
+        plan = fresh.executor.plan
+        assert plan.t[-1] - plan.t[0] == pytest.approx(0.3, abs=1e-12)
+        fresh.run_until_idle()
+        fresh.execute(traj(["right_e1"], [q0], [1.0], v=[0.0]))
+        fresh.run_until_idle()
 
 
 def test_delayed_start_waits(fresh):

@@ -53,7 +53,8 @@ publishes the joint states between steps; a reporter thread turns its trajectory
 statuses (so that reporting never delays a physics step); trajectories are checked on a thread
 of their own; the executor only handles incoming messages.
 A trajectory whose ``header.stamp`` is zero starts now; a stamp in the future (in the clock
-in use) delays the start; a stamp in the past starts it now. The start is fixed on the
+in use) delays the start; a stamp in the past starts it now, and one more than
+:data:`STALE_STAMP_S` s old is named in its ``executing`` status (WARN), as a stale stamp. The start is fixed on the
 simulation's own clock when the trajectory arrives, so nothing that happens to a ROS clock
 later can hold it back; the clock in use cannot change while the node runs.
 """
@@ -79,16 +80,20 @@ from baxter_sim.safety import DEFAULT_TOLERANCES
 from baxter_sim.sim import BaxterSim, TrajectoryEvent
 from baxter_sim.validate import MAX_POINTS, TrajectoryError
 
+from rclpy.serialization import deserialize_message
+
 from .actions import action_type
-from .convert import trajectory_arrays, trajectory_request
-from .interface import (BRIDGE_NODE, CLOCK_TOPIC, FOLLOW_JOINT_TRAJECTORY_ACTION, JOINT_STATES_TOPIC, SENTENCE_WAIT_S,
-                        TOPIC_QOS, TRAJECTORY_TOPIC, Outcome)
+from .convert import MAX_TRAJECTORY_BYTES, trajectory_arrays, trajectory_header, trajectory_request
+from .interface import (BRIDGE_NODE, CLOCK_TOPIC, FOLLOW_JOINT_TRAJECTORY_ACTION, JOINT_STATES_TOPIC,
+                        REQUEST_READER_QOS, SENTENCE_WAIT_S, TOPIC_QOS, TRAJECTORY_TOPIC, Outcome)
 from .rostime import seconds, time_msg
-from .run import LatestWork, spin_node
-from .status import SentenceBook, StatusReporter
+from .run import LatestWork, release_freed_memory, spin_node
+from .status import SentenceBook, StatusReporter, SupersededReports
 
 #: s: a trajectory stamped farther ahead than this is rejected
 SCHEDULE_HORIZON = 60.0
+#: s: a trajectory stamped longer ago than this starts on arrival, and its executing status says the stamp was stale
+STALE_STAMP_S = 0.5
 #: why the bridge refuses ``use_sim_time`` other than through ``sim_time`` (at start-up: exit 2; at run time: refused)
 USE_SIM_TIME_REASON = ("the bridge is the simulation and its clock: start it with sim_time:=true to stamp "
                        f"messages with the sim time and publish {CLOCK_TOPIC} (use_sim_time:=true alone would "
@@ -156,14 +161,18 @@ class BridgeNode(Node):
         # sim.execute, so the physics thread's report of the start finds it
         self._req_lock = threading.Lock()
         self._requests: dict[int, str] = {}
+        self._notes: dict[int, str] = {}  #: trajectory id -> what its executing status adds (a stale stamp)
         self.pub_states = self.create_publisher(JointState, self.JOINT_STATES_TOPIC, TOPIC_QOS[JOINT_STATES_TOPIC])
         self.pub_clock = (self.create_publisher(Clock, self.CLOCK_TOPIC, TOPIC_QOS[CLOCK_TOPIC])
                           if self.sim_time else None)
         # trajectories are checked on a thread of their own, the newest first: one that is still waiting
         # when a newer one arrives is superseded (a flood never builds a backlog of checks)
         self.traj_work = LatestWork(self._check_and_execute, self.get_logger(), name="trajectory check")
-        self.create_subscription(JointTrajectory, self.TRAJECTORY_TOPIC, self._on_trajectory,
-                                 TOPIC_QOS[TRAJECTORY_TOPIC])
+        self.superseded = SupersededReports(self.status, before="checked")
+        # raw: the size is checked on the serialized message, before rclpy converts it (a 100,000-point trajectory
+        # took 3 s to convert, holding the GIL, and the joint states stalled)
+        self.create_subscription(JointTrajectory, self.TRAJECTORY_TOPIC, self._on_trajectory, REQUEST_READER_QOS,
+                                 raw=True)
         self._events: queue.SimpleQueue = queue.SimpleQueue()
         self._reporter = threading.Thread(target=self._report_events, name="reporter", daemon=True)
         self._reporter.start()
@@ -230,18 +239,32 @@ class BridgeNode(Node):
         """The request values of a status: ``request`` and ``sentence``."""
         return {"request": request, "sentence": self.sentences.sentence(request, wait=wait)}
 
-    def _on_trajectory(self, msg: JointTrajectory) -> None:
+    def _on_trajectory(self, data: bytes) -> None:
+        request = ""
+        try:
+            request, _, points = trajectory_header(data)
+            if len(data) > MAX_TRAJECTORY_BYTES:
+                raise TrajectoryError(f"trajectory is {len(data)} bytes serialized; the limit is "
+                                      f"{MAX_TRAJECTORY_BYTES}")
+            if points > MAX_POINTS:
+                raise TrajectoryError(f"trajectory has {points} points; the limit is {MAX_POINTS}")
+            msg = deserialize_message(data, JointTrajectory)
+        except Exception as exc:  # refused before it is converted; a bad message never takes the node down
+            why = str(exc) if isinstance(exc, TrajectoryError) else f"malformed trajectory: {exc}"
+            self.status.report("rejected", f"trajectory rejected: {why}", reason=why, **self._request(request))
+            if len(data) > 1_000_000:
+                del data
+                release_freed_memory()  # the message's buffers: glibc kept 19 MB of a 4.8 MB message's copies
+            return
         old = self.traj_work.put(msg)
         if old is not None:
-            why = "superseded by a newer trajectory before it was checked"
-            self.status.report("superseded", f"trajectory {why}", reason=why, **self._request(trajectory_request(old)))
+            request = trajectory_request(old)
+            self.superseded.add(request, self.sentences.sentence(request), trajectory_request(msg))
 
     def _check_and_execute(self, msg: JointTrajectory) -> None:
         # learn the sentence now (waiting at most SENTENCE_WAIT_S): the physics thread's reports only look it up
         req = self._request(trajectory_request(msg), wait=SENTENCE_WAIT_S)
         try:
-            if len(msg.points) > MAX_POINTS:  # before converting it: the conversion is the costly part
-                raise TrajectoryError(f"trajectory has {len(msg.points)} points; the limit is {MAX_POINTS}")
             names, pos, vel, times = trajectory_arrays(msg)
             traj = self.sim.validate(names, pos, vel, times)
             stamp = seconds(msg.header.stamp)
@@ -251,9 +274,13 @@ class BridgeNode(Node):
                                       f"{SCHEDULE_HORIZON:g} s")
             check = self.sim.check_motion(traj, check_collisions=self.check_collisions)
             start = self.sim.time + ahead if ahead > 0 else None
+            note = (f" (stamped {-ahead:.3f} s in the past, t={stamp:.3f} s: a stale stamp, started on arrival)"
+                    if ahead < -STALE_STAMP_S else "")
             with self._req_lock:
                 tid = self.sim.execute(traj, start_time=start, tolerances=DEFAULT_TOLERANCES, from_setpoint=True)
                 self._requests[tid] = req["request"]
+                if note:
+                    self._notes[tid] = note
                 while len(self._requests) > 100:  # ended ones are removed; this bounds the rest
                     del self._requests[next(iter(self._requests))]
             self.get_logger().debug(f"trajectory {tid}: checked {check['path_points']} path points "
@@ -307,10 +334,12 @@ class BridgeNode(Node):
             self.follow.on_event(ev)
         with self._req_lock:
             request = self._requests.get(ev.id, "") if ev.kind == "started" else self._requests.pop(ev.id, "")
+            note = self._notes.pop(ev.id, "") if ev.kind == "started" else ""
         req = self._request(request)
         if ev.kind == "started":
             self.status.report("executing", f"executing trajectory {ev.id}: {ev.info['points']} points, "
-                                             f"{ev.info['duration']:.2f} s", trajectory=ev.id, **req)
+                                             f"{ev.info['duration']:.2f} s{note}", trajectory=ev.id,
+                               level=DiagnosticStatus.WARN if note else None, **req)
             return
         if ev.info.get("before_start"):
             self.status.report("done", f"trajectory {ev.id} replaced before it started", trajectory=ev.id,
@@ -332,9 +361,9 @@ class BridgeNode(Node):
             raise SystemExit(1)
 
     def close(self) -> None:
-        work = getattr(self, "traj_work", None)
-        if work is not None:
-            work.close()
+        for part in ("traj_work", "superseded"):
+            if getattr(self, part, None) is not None:
+                getattr(self, part).close()
         runner = getattr(self, "runner", None)
         if runner is not None:
             runner.stop()
@@ -351,7 +380,7 @@ class BridgeNode(Node):
 
 
 def main(args=None):
-    return spin_node(BridgeNode, args)
+    return spin_node(BridgeNode, args, name=BRIDGE_NODE)
 
 
 if __name__ == "__main__":

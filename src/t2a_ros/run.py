@@ -4,6 +4,7 @@ ROS graph (:func:`subscribes`)."""
 
 from __future__ import annotations
 
+import ctypes
 import signal
 import threading
 from typing import Callable
@@ -12,13 +13,43 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 
 
+def release_freed_memory() -> None:
+    """Give the heap memory freed by the process back to the system (glibc's ``malloc_trim``; nothing elsewhere):
+    glibc keeps the freed buffers of a large message (raising its mmap threshold to their size), so a node
+    that refused a 4.8 MB message stayed 19 MB larger."""
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
+def name_undeclared_parameters(node) -> None:
+    """Make a set of an undeclared parameter fail with a reason that names it and the node's parameters
+    (rclpy's own check says "Invalid access to undeclared parameter(s): []": it reads its list of names
+    after having used it up)."""
+    from rclpy.exceptions import ParameterNotDeclaredException
+
+    def check(params):
+        unknown = [p.name for p in params if not node.has_parameter(p.name)]
+        if unknown:
+            known = ", ".join(sorted(node.get_parameters_by_prefix("")))
+            raise ParameterNotDeclaredException(f"{', '.join(unknown)} (not a parameter of {node.get_name()}; "
+                                                f"its parameters: {known})")
+        return params
+
+    node.add_pre_set_parameters_callback(check)
+
+
 def subscribes(node, name: str, topic: str) -> bool:
     """Whether a node named ``name`` subscribes to ``topic``, in the ROS graph ``node`` sees."""
     return any(i.node_name == name for i in node.get_subscriptions_info_by_topic(topic))
 
 
-def spin_node(factory: Callable[[], "rclpy.node.Node"], args=None) -> int:
+def spin_node(factory: Callable[[], "rclpy.node.Node"], args=None, name: str | None = None) -> int:
     """Create the node with ``factory`` after ``rclpy.init`` and spin it (one thread) until shut down.
+
+    ``name``: the node's name, claimed on the domain first (:func:`t2a_ros.claim.claim`): when a node of that
+    name already runs on the domain on this machine, nothing is built and the exit code is 3, with the reason.
 
     A node's long work (a generation, a retargeting, a trajectory check) runs on a
     :class:`LatestWork` thread of its own, so the executor only reads messages.
@@ -51,7 +82,16 @@ def spin_node(factory: Callable[[], "rclpy.node.Node"], args=None) -> int:
     node = None
     code = 0
     try:
+        if name is not None:
+            from t2a_ros.claim import EXIT_DOMAIN_TAKEN, DomainTaken, claim
+
+            try:
+                claim(name, rclpy.get_default_context().get_domain_id())
+            except DomainTaken as exc:
+                rclpy.logging.get_logger(name).fatal(f"cannot start: {exc}")
+                return EXIT_DOMAIN_TAKEN
         node = factory()
+        name_undeclared_parameters(node)
         building[0] = False
         if stop[0]:
             raise KeyboardInterrupt
