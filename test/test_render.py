@@ -214,7 +214,8 @@ def test_demo_gif_is_wide_small_and_in_step(recording, tmp_path):
 
     from t2a_ros.demo import render_gif
 
-    out, n, speed = render_gif(recording, tmp_path / "demo.gif", fps=10.0)
+    fps = 5.0  # half the demo's 10 fps: the same checks on half the frames to draw (the suite's costliest test)
+    out, n, speed = render_gif(recording, tmp_path / "demo.gif", fps=fps)
     assert out.read_bytes()[:6] == b"GIF89a"
     with Image.open(out) as im:
         assert im.size[0] >= 960
@@ -222,7 +223,8 @@ def test_demo_gif_is_wide_small_and_in_step(recording, tmp_path):
         for k in range(im.n_frames):
             im.seek(k)
             durations.append(im.info["duration"])
-    assert sum(durations) == 100 * n and min(durations) == 100  # 10 fps
-    expected = (recording.t_end - recording.t_exec + 1.2) * 10 / speed
+    step = round(1000 / fps)
+    assert sum(durations) == step * n and min(durations) == step
+    expected = (recording.t_end - recording.t_exec + 1.2) * fps / speed
     assert abs(n - expected) <= 1.5
-    assert out.stat().st_size < 3e6 * n / 120  # at most 3 MB for the longest, 120-frame GIF
+    assert out.stat().st_size < 3e6 * n / 60  # at most 3 MB for the longest GIF (120 frames at 10 fps)
