@@ -92,6 +92,8 @@ def test_huge_sentences_are_rejected_with_short_statuses(ros_node, launch):
     pub, proc, got = _io(ros_node, launch, "seed:=0")
     from std_msgs.msg import String
 
+    from t2a_ros.interface import status_requests
+
     big = "wave " * 200_000  # 1 MB
     for _ in range(3):
         pub.publish(String(data=big))
@@ -99,7 +101,13 @@ def test_huge_sentences_are_rejected_with_short_statuses(ros_node, launch):
     assert st[-1][2]["stage"] == "generated"
     spin_until(ros_node, lambda: False, 0.3)
     cut = [s for s in got["status"] if s[2]["sentence"] == big[:200]]
-    assert cut and all(s[2]["stage"] == "rejected" or "superseded" in s[1] for s in cut), cut
+    assert all(s[2]["stage"] in ("accepted", "rejected", "superseded") for s in cut), cut  # statuses carry 200 chars
+    # each of the three got an id and ends rejected or superseded (several superseded at once come in one batch
+    # status, which lists their ids and no sentence)
+    prefix, k = st[-1][2]["request"].rsplit("-", 1)
+    ended = {r: v["stage"] for _, _, v in got["status"] if v["stage"] in ("rejected", "superseded")
+             for r in status_requests(v)}
+    assert all(ended.get(f"{prefix}-{int(k) - i}") for i in (1, 2, 3)), (ended, st[-1])
     assert all(len(s[1]) + sum(len(v) for v in s[2].values()) < 2000 for s in got["status"]), "a status carries the sentence uncut"
     assert max(len(line) for line in proc.output().splitlines()) < 2000, "a log line carries the sentence uncut"
 

@@ -126,3 +126,12 @@ def test_interface_module_is_cheap_to_import():
     mods = _imported("t2a_ros.interface")
     for forbidden in ("torch", "pybullet", "pinocchio", "numpy", "t2a_model", "baxter_sim"):
         assert forbidden not in mods, forbidden
+
+
+def test_message_conversion_imports_no_robot_model():
+    """t2a_ros.convert (imported by the language node, the viewer and say) checks a pose sequence's size
+    against t2a_model.pose.MAX_FRAMES, so it brings in neither the retargeter nor the robot model."""
+    mods = _imported("t2a_ros.convert")
+    assert "rclpy" in mods and "baxter_sim" in mods  # the check itself can see an import (the trajectory type)
+    for forbidden in ("torch", "pybullet", "pinocchio", "coal", "numba"):
+        assert forbidden not in mods, forbidden

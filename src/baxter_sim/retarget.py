@@ -57,14 +57,13 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from t2a_model.pose import POSE_DIM, normalize_pose
+from t2a_model.pose import MAX_FRAMES, POSE_DIM, normalize_pose
 
 from .collision import DEFAULT_MARGIN, SelfCollision
 from .ik import BoneIK, IKConfig
 from .robot import ARM_JOINTS, Baxter, load_baxter
 from .timescale import DEFAULT_ACCELERATION, hermite_positions, rest_to_rest, scale_segments
 from .trajectory import Trajectory
-from .validate import MAX_FRAMES
 
 NOMINAL_FRAME_DT = 0.1  #: s, the paper's 10 frames per second
 

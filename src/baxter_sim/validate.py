@@ -46,9 +46,6 @@ class JointNamesError(TrajectoryError):
 #: relative slack on the URDF velocity limits in :func:`validate_trajectory` (rounding in messages)
 VELOCITY_TOLERANCE = 1e-6
 #: most points a trajectory may have (a retargeted 3.2 s action has about 40)
-#: most frames a pose sequence may have: 32 s at 10 frames/s (a generated action has 32); here, not in
-#: retarget.py, so that the nodes that only check a pose sequence's size do not import the IK
-MAX_FRAMES = 320
 MAX_POINTS = 10_000
 
 

@@ -36,6 +36,10 @@ import numpy as np
 
 POSE_DIM = 24  #: values of one pose vector
 NUM_FRAMES = 32  #: frames of one action (3.2 s at 10 fps)
+#: most frames a pose sequence may have: 32 s at 10 frames/s (a generated action has 32); defined with the
+#: pose vector, so that what only checks a sequence's size (t2a_ros.convert, in the language node, the viewer
+#: and say) imports neither the retargeter nor the robot model
+MAX_FRAMES = 320
 NUM_JOINTS = 8
 NUM_BONES = 7
 

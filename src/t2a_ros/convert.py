@@ -23,8 +23,7 @@ from std_msgs.msg import Float32MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from baxter_sim.trajectory import Trajectory
-from baxter_sim.validate import MAX_FRAMES
-from t2a_model.pose import POSE_DIM
+from t2a_model.pose import MAX_FRAMES, POSE_DIM
 from t2a_ros.interface import REQUEST_PREFIX, request_of_tag, request_tag
 from t2a_ros.rostime import duration_msg, seconds
 
