@@ -201,7 +201,10 @@ def browser(tmp_path):
         pytest.skip("chromium is not installed (Debian package `chromium`; .ci/run installs it as root)")
     port = _free_port()
     log = open(tmp_path / "chromium.log", "wb")
-    proc = subprocess.Popen([CHROMIUM, "--headless=new", "--no-sandbox", "--disable-gpu", "--use-gl=swiftshader",
+    # the browser stands in for a user's, which draws on its own GPU: here SwiftShader draws the meshes on the same
+    # two cores as the suite, so it runs niced (and its renderer and GPU processes with it); otherwise a frame of
+    # software drawing can starve the bridge's physics thread, and the test would measure the test machine
+    proc = subprocess.Popen(["nice", "-n", "10", CHROMIUM, "--headless=new", "--no-sandbox", "--disable-gpu", "--use-gl=swiftshader",
                              "--enable-unsafe-swiftshader", "--no-first-run", "--disable-extensions",
                              "--window-size=1280,800", f"--remote-debugging-port={port}",
                              f"--user-data-dir={tmp_path / 'chromium-profile'}", "about:blank"],
