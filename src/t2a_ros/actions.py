@@ -24,16 +24,6 @@ def action_type(action: str) -> tuple[type | None, str]:
                       "the topics work without it")
 
 
-def serve(node, action: str, make):
-    """``make(action class)`` (the node's server of ``action``) where its type is built; else None, and the
-    node logs once that it runs on its topics only, and why."""
-    cls, why = action_type(action)
-    if cls is None:
-        node.get_logger().warning(f"topics only, no {action} action: {why}")
-        return None
-    return make(cls)
-
-
 def unavailable(actions=tuple(ACTION_TYPES)) -> dict[str, str]:
     """action -> why it cannot be served, for those of ``actions`` whose type is not built."""
     out = {}

@@ -82,7 +82,7 @@ from baxter_sim.validate import MAX_POINTS, TrajectoryError
 
 from rclpy.serialization import deserialize_message
 
-from .actions import serve
+from .actions import action_type
 from .convert import MAX_TRAJECTORY_BYTES, trajectory_arrays, trajectory_header, trajectory_request
 from .interface import (BRIDGE_NODE, CLOCK_TOPIC, FOLLOW_JOINT_TRAJECTORY_ACTION, JOINT_STATES_TOPIC,
                         REQUEST_READER_QOS, SENTENCE_WAIT_S, TOPIC_QOS, TRAJECTORY_TOPIC, Outcome)
@@ -177,12 +177,14 @@ class BridgeNode(Node):
         self._reporter = threading.Thread(target=self._report_events, name="reporter", daemon=True)
         self._reporter.start()
         # FollowJointTrajectory (t2a_ros.follow_action): goals run on the same simulator, after the same checks
-        def follow_server(follow_type):
+        self.follow = None
+        follow_type, why = action_type(FOLLOW_JOINT_TRAJECTORY_ACTION)
+        if follow_type is None:
+            self.get_logger().warning(f"topics only, no {FOLLOW_JOINT_TRAJECTORY_ACTION} action: {why}")
+        else:
             from .follow_action import FollowJointTrajectoryServer
 
-            return FollowJointTrajectoryServer(self, follow_type, SCHEDULE_HORIZON)
-
-        self.follow = serve(self, FOLLOW_JOINT_TRAJECTORY_ACTION, follow_server)
+            self.follow = FollowJointTrajectoryServer(self, follow_type, SCHEDULE_HORIZON)
         self.runner = RealTimeRunner(self.sim, real_time=bool(self.get_parameter("real_time").value),
                                      tick_period=1.0 / rate, on_tick=self._on_tick)
         # said before the physics starts: the first joint state (which makes the bring-up say "ready") follows it

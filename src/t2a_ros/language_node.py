@@ -49,7 +49,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from t2a_model.pose import BONES, pose_to_joints
 from t2a_model.request import mostly_unfamiliar
-from t2a_ros.actions import serve
+from t2a_ros.actions import action_type
 from t2a_ros.convert import pose_sequence_to_msg
 from t2a_ros.interface import (BRIDGE_NODE, DOWNSTREAM_TIMEOUT_S, LANGUAGE_NODE, PERFORM_ACTION, POSE_TOPIC,
                                RELIABLE_QOS, REQUEST_READER_QOS, RETARGET_NODE, SENTENCE_TOPIC, SKELETON_TOPIC,
@@ -140,12 +140,14 @@ class LanguageNode(Node):
         self.create_timer(0.5, self.check_downstream)
         self.create_timer(1.0 / FPS, self.animate)
         # t2a_interfaces/action/Perform (t2a_ros.perform_action): a goal is a sentence, made a request by submit()
-        def perform_server(perform_type):
+        self.perform = None
+        perform_type, why = action_type(PERFORM_ACTION)
+        if perform_type is None:
+            self.get_logger().warning(f"topics only, no {PERFORM_ACTION} action: {why}")
+        else:
             from t2a_ros.perform_action import PerformServer
 
-            return PerformServer(self, perform_type, MAX_SEED)
-
-        self.perform = serve(self, PERFORM_ACTION, perform_server)
+            self.perform = PerformServer(self, perform_type, MAX_SEED)
 
     def _load(self, model: str):
         """The loaded, warmed-up model; ValueError saying why it cannot be loaded."""
