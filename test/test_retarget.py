@@ -559,7 +559,7 @@ def _old_routes_collide(rt, start, first) -> bool:
     rest = rt.rest_posture
     bent = start.copy()
     bent[[3, 10]] = rest[[3, 10]]  # right_e1, left_e1
-    return all(any(rt._first_hit(a, b) is not None for a, b in zip(p[:-1], p[1:]))
+    return all(any(rt.paths.first_hit(a, b) is not None for a, b in zip(p[:-1], p[1:]))
                for p in ([start, first], [start, rest, first], [start, bent, rest, first]))
 
 
@@ -572,7 +572,7 @@ def test_blend_finds_a_free_route_where_the_old_routes_collide(rt, loaded_meshes
 
     start, first = (np.array(x) for x in _HARD_BLENDS[case])
     assert _old_routes_collide(rt, start, first)
-    t, q, v, route = rt._blend(start, first)
+    t, q, v, route = rt.blend.plan(start, first)
     assert route in (BlendRoute.VIA_ARM_POSTURES, BlendRoute.SEARCHED)
     np.testing.assert_array_equal(q[0], start)
     np.testing.assert_allclose(q[-1], first, atol=1e-12)
@@ -580,7 +580,7 @@ def test_blend_finds_a_free_route_where_the_old_routes_collide(rt, loaded_meshes
     assert_within_limits(rt, Trajectory(ARM_JOINTS, q, v, t))
     # deterministic: again, and on a fresh retargeter
     for other in (rt, Retargeter(rt.robot)):
-        t2, q2, _, route2 = other._blend(start, first)
+        t2, q2, _, route2 = other.blend.plan(start, first)
         assert route2 is route
         np.testing.assert_array_equal(q2, q)
         np.testing.assert_array_equal(t2, t)
@@ -614,13 +614,13 @@ def test_blend_from_a_start_within_the_margin_moves_out_of_contact_first(rt, loa
               if col.in_collision(fq(x)) and not col.in_collision(fq(x), margin=0.0)]
     assert inside
     s = inside[0]
-    t, q, v, route = rt._blend(s, first)
+    t, q, v, route = rt.blend.plan(s, first)
     assert route is BlendRoute.OUT_OF_CONTACT_FIRST
     out = q[np.flatnonzero(np.abs(v).max(axis=1) == 0)[1]]  # the first stop after the start
     assert not col.in_collision(fq(out)) and np.abs(out - s).max() <= 1.0
     _assert_contact_free(rt, loaded_meshes, q, skip_first=True)
     assert_within_limits(rt, Trajectory(ARM_JOINTS, q, v, t))
-    np.testing.assert_array_equal(rt._blend(s, first)[1], q)
+    np.testing.assert_array_equal(rt.blend.plan(s, first)[1], q)
 
 
 def test_a_clip_that_froze_now_moves(rt, real_data):

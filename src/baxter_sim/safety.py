@@ -1,7 +1,7 @@
 """A controller's safety layer, the parts that do not need the running simulation: how far
 a first point may jump (:data:`JUMP_TOLERANCE`), tracking tolerances (:class:`Tolerances`,
 like joint_trajectory_controller's path and goal tolerances), the self-collision check
-of a path (:class:`PathChecker`, the retargeter's mesh checker) and :func:`check_motion`, which
+of a path (:class:`~baxter_sim.pathcheck.PathChecker`, the retargeter's mesh checker) and :func:`check_motion`, which
 checks a trajectory against the robot's state with them before it runs.
 :meth:`baxter_sim.sim.BaxterSim.check_motion` and :meth:`~baxter_sim.sim.BaxterSim.execute`
 (:mod:`baxter_sim.executor`) apply them. No pybullet.
@@ -18,9 +18,12 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .robot import JointLimits, load_baxter
-from .timescale import hermite_positions, segment_peaks
+from .pathcheck import MAX_PATH_POINTS, PATH_COLLISION_MARGIN, PATH_RESOLUTION, PathChecker
 from .validate import TrajectoryError
+
+__all__ = ["DEFAULT_TOLERANCES", "JUMP_TOLERANCE", "JointTolerance", "JointTolerances", "MAX_PATH_POINTS",
+           "PATH_COLLISION_MARGIN", "PATH_RESOLUTION", "PathChecker", "START_STATE_AGE", "START_STATE_EVERY",
+           "Tolerances", "check_motion"]
 
 
 #: rad (m for fingers): how far a first point may lie beyond what its joint's velocity limit
@@ -31,13 +34,6 @@ JUMP_TOLERANCE = 0.05
 #: lags by tens of ms plus its planning time
 START_STATE_AGE = 1.0
 START_STATE_EVERY = 0.01  #: s between the recorded setpoints
-#: rad: the path is checked for self-collision at points at most this far apart (largest joint change)
-PATH_RESOLUTION = 0.02
-#: m: closer than this is a self-collision on the bridge (contact); the retargeter plans with
-#: collision.DEFAULT_MARGIN (1 cm) of clearance, so its trajectories pass
-PATH_COLLISION_MARGIN = 0.0
-#: most points a path check may take (~20 us each); a retargeted action of 10 s takes a few hundred
-MAX_PATH_POINTS = 20_000
 
 
 @dataclass(frozen=True)
@@ -122,67 +118,6 @@ class JointTolerances:
 
 #: the bridge's tolerances; trajectories retargeted within the URDF limits stay well inside them
 DEFAULT_TOLERANCES = Tolerances()
-
-
-class PathChecker:
-    """Self-collision along a path, with the retargeter's checker
-    (:class:`baxter_sim.collision.SelfCollision`: arm-arm and arm-body pairs of the URDF meshes)."""
-
-    def __init__(self, limits: JointLimits, resolution: float = PATH_RESOLUTION, margin: float = PATH_COLLISION_MARGIN):
-        from .collision import SelfCollision
-
-        robot = load_baxter(with_collision=True)
-        self.collision = SelfCollision(robot)
-        self.resolution, self.margin = float(resolution), float(margin)  #: rad, m
-        self._q_index = np.array([robot.q_index(n) for n in limits.names])
-        self._q_neutral = robot.neutral()
-
-    def pin_q(self, q: np.ndarray) -> np.ndarray:
-        """Pinocchio's q for the simulator's joint vector (URDF order)."""
-        out = self._q_neutral.copy()
-        out[self._q_index] = q
-        return out
-
-    def samples(self, t: np.ndarray, q: np.ndarray, v: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        """(times (S,), positions (S, J)) along the curve through knots ``t`` (K,), ``q`` (K, J)
-        with Hermite velocities ``v`` (K, J) (None: straight lines): each segment's end knot
-        and points between, at most :attr:`resolution` rad apart; knot 0 excluded. Raises
-        :class:`TrajectoryError` for more than :data:`MAX_PATH_POINTS` points."""
-        h = np.diff(t)
-        with np.errstate(over="ignore", invalid="ignore"):
-            travel = (np.abs(np.diff(q, axis=0)) if v is None else segment_peaks(q, v, h)[0] * h[:, None]).max(axis=1)
-        n = np.maximum(1, np.ceil(travel / self.resolution))
-        if n.sum() > MAX_PATH_POINTS:
-            raise TrajectoryError(f"the path is too long to check for self-collision: {n.sum():.0f} points "
-                                  f"{self.resolution:g} rad apart; the limit is {MAX_PATH_POINTS}")
-        n = n.astype(int)
-        ts, qs = [], [np.zeros((0, q.shape[1]))]
-        for m in np.unique(n):  # the segments split into m steps each
-            seg = np.flatnonzero(n == m)
-            s = np.arange(1, m + 1) / m
-            if v is None:
-                pos = q[seg][None] + s[:, None, None] * (q[seg + 1] - q[seg])[None]
-            else:
-                pos = hermite_positions(q, v, h, s)[:, seg]
-            ts.append((t[seg][None] + s[:, None] * h[seg][None]).T.reshape(-1))
-            qs.append(pos.transpose(1, 0, 2).reshape(-1, q.shape[1]))
-        ts, qs = np.concatenate([np.zeros(0)] + ts), np.concatenate(qs)
-        order = np.argsort(ts, kind="stable")
-        return ts[order], qs[order]
-
-    def in_collision(self, q: np.ndarray) -> list[tuple[str, str]]:
-        """[] or one colliding pair of object names at the joint vector ``q`` (URDF order)."""
-        return self.collision.first_collision(self.pin_q(q), self.margin)
-
-    def first_collision(self, t, q, v) -> tuple[tuple[float, tuple[str, str]] | None, int]:
-        """((time s, object pair) of the first colliding point of the path (see :meth:`samples`)
-        or None when it is collision-free, points checked)."""
-        ts, qs = self.samples(t, q, v)
-        for i, x in enumerate(qs):
-            pair = self.in_collision(x)
-            if pair:
-                return (float(ts[i]), pair[0]), i + 1
-        return None, len(ts)
 
 
 def check_motion(traj, idx: np.ndarray, refs: np.ndarray, vlim: np.ndarray, knots: Callable | None,

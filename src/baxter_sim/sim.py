@@ -23,7 +23,7 @@ joint_trajectory_controller. No ROS.
 * A controller's safety layer (:mod:`baxter_sim.safety`), for the bridge:
   :meth:`BaxterSim.check_motion` rejects a first point the robot cannot reach in time from
   where it is (:data:`~baxter_sim.safety.JUMP_TOLERANCE`) and a path into self-collision
-  (:class:`~baxter_sim.safety.PathChecker`, the retargeter's mesh checker);
+  (:class:`~baxter_sim.pathcheck.PathChecker`, the retargeter's mesh checker);
   :class:`~baxter_sim.safety.Tolerances` abort a trajectory that is not tracked (like JTC's
   path and goal tolerances), and the robot then holds where it is.
 * Elsewhere: named start poses in :mod:`baxter_sim.poses`, real-time pacing in a thread in
@@ -180,7 +180,7 @@ class BaxterSim:
     def path_checker(self) -> PathChecker:
         """The self-collision checker of :meth:`check_motion` (loaded on first use, ~1 s)."""
         if self._path_checker is None:
-            self._path_checker = PathChecker(self.limits)
+            self._path_checker = PathChecker.for_joints(self.limits)
         return self._path_checker
 
     def load_path_checker(self) -> PathChecker:
@@ -199,7 +199,7 @@ class BaxterSim:
           passes; run it with ``from_setpoint`` so that the robot does not go back there).
         * ``check_collisions``: the path (as :meth:`execute` with ``from_setpoint`` would run
           it, joints it leaves out held) must stay clear of self-collision
-          (:class:`~baxter_sim.safety.PathChecker`, points :data:`~baxter_sim.safety.PATH_RESOLUTION` rad apart).
+          (:class:`~baxter_sim.pathcheck.PathChecker`, points :data:`~baxter_sim.pathcheck.PATH_RESOLUTION` rad apart).
 
         Returns ``{"path_points": points checked, "check_ms": time taken}``.
         """

@@ -1,0 +1,202 @@
+"""Self-collision along joint-space paths, with the URDF meshes (:class:`~baxter_sim.collision.SelfCollision`).
+
+One :class:`PathChecker` serves both users: the bridge's safety layer (:mod:`baxter_sim.safety`:
+the path as it will run, margin 0, points :data:`PATH_RESOLUTION` rad apart) and the retargeter
+(straight legs between frames and the blend's legs, with a finer look where a path runs near the
+body, and the timed curve between frames). :func:`bisect` is the one line search along a path.
+
+Units: rad, m, s.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from .robot import JointLimits, load_baxter
+from .timescale import hermite_positions, segment_peaks
+from .validate import TrajectoryError
+
+#: rad: the bridge checks the path for self-collision at points at most this far apart (largest joint change)
+PATH_RESOLUTION = 0.02
+#: m: closer than this is a self-collision on the bridge (contact); the retargeter plans with
+#: collision.DEFAULT_MARGIN (1 cm) of clearance, so its trajectories pass
+PATH_COLLISION_MARGIN = 0.0
+#: most points a path check may take (~20 us each); a retargeted action of 10 s takes a few hundred
+MAX_PATH_POINTS = 20_000
+
+
+def bisect(ok: Callable[[float], bool], good: float, bad: float, steps: int) -> float:
+    """``steps`` halvings of the interval between ``good`` (``ok``) and ``bad`` (not ``ok``, either side
+    of ``good``): the last fraction found ``ok``."""
+    for _ in range(steps):
+        mid = 0.5 * (good + bad)
+        if ok(mid):
+            good = mid
+        else:
+            bad = mid
+    return good
+
+
+class PathChecker:
+    """Self-collision of configurations and paths.
+
+    ``collision``: the mesh checker; ``to_q``: a path's joint vector -> Pinocchio's q;
+    ``resolution`` (rad): the largest joint change between checked points; ``margin`` (m): what
+    counts as a collision; ``near_margin`` (m): where a straight path comes this close, its
+    intervals are checked :attr:`NEAR_SUBDIVISIONS` times finer (:meth:`scan`).
+    :attr:`points_checked` counts the collision tests of :meth:`scan` (the blend search's budget).
+    """
+
+    #: points checked between two path points that come within ``near_margin`` of a contact
+    NEAR_SUBDIVISIONS = 4
+    #: s of a timed segment at which :meth:`curve_hits` measures how far the curve leaves the straight path
+    CURVE_S = np.array([0.25, 0.5, 0.75])
+
+    def __init__(self, collision, to_q: Callable[[np.ndarray], np.ndarray], resolution: float, margin: float,
+                 near_margin: float | None = None):
+        self.collision, self.to_q = collision, to_q
+        self.resolution, self.margin = float(resolution), float(margin)  #: rad, m
+        self.near_margin = self.margin if near_margin is None else float(near_margin)  #: m
+        self.points_checked = 0
+
+    @classmethod
+    def for_joints(cls, limits: JointLimits, resolution: float = PATH_RESOLUTION,
+                   margin: float = PATH_COLLISION_MARGIN) -> "PathChecker":
+        """The bridge's checker, for joint vectors of the joints ``limits.names`` (the others at neutral)."""
+        from .collision import SelfCollision
+
+        robot = load_baxter(with_collision=True)
+        index, neutral = np.array([robot.q_index(n) for n in limits.names]), robot.neutral()
+
+        def to_q(q: np.ndarray) -> np.ndarray:
+            out = neutral.copy()
+            out[index] = q
+            return out
+
+        return cls(SelfCollision(robot), to_q, resolution, margin)
+
+    # -- the bridge: a trajectory as it will run ---------------------------------------------
+    def samples(self, t: np.ndarray, q: np.ndarray, v: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """(times (S,), positions (S, J)) along the curve through knots ``t`` (K,), ``q`` (K, J)
+        with Hermite velocities ``v`` (K, J) (None: straight lines): each segment's end knot
+        and points between, at most :attr:`resolution` rad apart; knot 0 excluded. Raises
+        :class:`TrajectoryError` for more than :data:`MAX_PATH_POINTS` points."""
+        h = np.diff(t)
+        with np.errstate(over="ignore", invalid="ignore"):
+            travel = (np.abs(np.diff(q, axis=0)) if v is None else segment_peaks(q, v, h)[0] * h[:, None]).max(axis=1)
+        n = np.maximum(1, np.ceil(travel / self.resolution))
+        if n.sum() > MAX_PATH_POINTS:
+            raise TrajectoryError(f"the path is too long to check for self-collision: {n.sum():.0f} points "
+                                  f"{self.resolution:g} rad apart; the limit is {MAX_PATH_POINTS}")
+        n = n.astype(int)
+        ts, qs = [], [np.zeros((0, q.shape[1]))]
+        for m in np.unique(n):  # the segments split into m steps each
+            seg = np.flatnonzero(n == m)
+            s = np.arange(1, m + 1) / m
+            if v is None:
+                pos = q[seg][None] + s[:, None, None] * (q[seg + 1] - q[seg])[None]
+            else:
+                pos = hermite_positions(q, v, h, s)[:, seg]
+            ts.append((t[seg][None] + s[:, None] * h[seg][None]).T.reshape(-1))
+            qs.append(pos.transpose(1, 0, 2).reshape(-1, q.shape[1]))
+        ts, qs = np.concatenate([np.zeros(0)] + ts), np.concatenate(qs)
+        order = np.argsort(ts, kind="stable")
+        return ts[order], qs[order]
+
+    def in_collision(self, q: np.ndarray) -> list[tuple[str, str]]:
+        """[] or one colliding pair of object names at the joint vector ``q``."""
+        return self.collision.first_collision(self.to_q(q), self.margin)
+
+    def first_collision(self, t, q, v) -> tuple[tuple[float, tuple[str, str]] | None, int]:
+        """((time s, object pair) of the first colliding point of the path (see :meth:`samples`)
+        or None when it is collision-free, points checked)."""
+        ts, qs = self.samples(t, q, v)
+        for i, x in enumerate(qs):
+            pair = self.in_collision(x)
+            if pair:
+                return (float(ts[i]), pair[0]), i + 1
+        return None, len(ts)
+
+    # -- the retargeter: straight legs and timed segments -----------------------------------
+    def collides(self, q: np.ndarray, margin: float | None = None) -> bool:
+        """Whether ``q`` is within ``margin`` (default :attr:`margin`) m of a self-collision."""
+        return self.collision.in_collision(self.to_q(q), margin=self.margin if margin is None else margin)
+
+    def first_hit(self, a: np.ndarray, b: np.ndarray, a_near: bool | None = None,
+                  b_near: bool | None = None) -> float | None:
+        """The fraction s in (0, 1] of the first colliding point of the straight path a -> b
+        (points at most :attr:`resolution` rad apart, ``a`` itself excluded, ``b``
+        included), or None when none collides (see :meth:`scan`)."""
+        return self.scan(a, b, a_near, b_near)[0]
+
+    def scan(self, a: np.ndarray, b: np.ndarray, a_near: bool | None = None,
+             b_near: bool | None = None) -> tuple[float | None, bool, bool]:
+        """(:meth:`first_hit`, whether a checked point came within :attr:`near_margin`, whether
+        ``b`` is within it (False after a hit)).
+
+        ``a_near``, ``b_near``: whether ``a`` and ``b`` are within :attr:`near_margin`, where the
+        caller knows it (None: checked here).
+
+        Where the path runs close to the body (a point, ``a`` included, within
+        :attr:`near_margin`), the interval on either side of it is also checked at
+        :attr:`NEAR_SUBDIVISIONS` times the resolution: at 0.05 rad alone, paths that slid
+        along the body from one repaired frame to the next touched it between two checked
+        points (3 of 2,337 clips)."""
+        col, full_q, near_margin = self.collision, self.to_q, self.near_margin
+        n = max(1, int(np.ceil(np.abs(b - a).max() / self.resolution)))
+        sub = self.NEAR_SUBDIVISIONS
+        if a_near is None:
+            a_near = col.in_collision(full_q(a), margin=near_margin)  # a repaired frame often is
+            self.points_checked += 1
+        prev_near = any_near = a_near
+        for i in range(1, n + 1):
+            if i == n and b_near is not None:
+                near = b_near
+            else:
+                near = col.in_collision(full_q(a + (i / n) * (b - a)), margin=near_margin)
+                self.points_checked += 1
+            any_near |= near
+            if near or prev_near:
+                # the interval's end point itself only where it is near: a point not within
+                # near_margin is not within the smaller collision margin either
+                for j in range(1, sub + 1 if near else sub):
+                    s = (i - 1 + j / sub) / n
+                    self.points_checked += 1
+                    if col.in_collision(full_q(a + s * (b - a)), margin=self.margin):
+                        return s, True, False
+            prev_near = near
+        return None, any_near, near
+
+    def curve_hits(self, q: np.ndarray, v: np.ndarray, h: np.ndarray, deviation: float,
+                   near: np.ndarray | None = None, stops: np.ndarray | None = None) -> np.ndarray:
+        """(N-1,) bool: segments whose Hermite curve leaves the straight path between its
+        knots by more than ``deviation`` rad (measured at :attr:`CURVE_S`), or by a tenth of
+        that where the straight path came near the body (``near`` (N-1,) bool), and collides
+        at one of the points checked along it, at most :attr:`resolution` rad apart (the
+        straight path's spacing; 3 points were too few once the tempo smoothing made the
+        curves rounder: a contact between s = 0.3 and 0.45 went unseen; and a curve 0.006 rad
+        off a path that slid along the body touched it). A segment between two ``stops`` is
+        the straight path (checked with the frames) and is not checked."""
+        if len(q) < 2:
+            return np.zeros(max(len(q) - 1, 0), dtype=bool)
+        s = self.CURVE_S[:, None, None]
+        curve = hermite_positions(q, v, h, self.CURVE_S)  # (3, N-1, J)
+        dev = np.abs(curve - (q[None, :-1] + s * np.diff(q, axis=0)[None])).max(axis=(0, 2))
+        hits = np.zeros(len(h), dtype=bool)
+        fine = np.linspace(0.0, 1.0, 9)
+        limit = np.full(len(h), deviation)
+        if near is not None:
+            limit[near] *= 0.1
+        check = dev > limit
+        if stops is not None:
+            check &= ~(stops[:-1] & stops[1:])
+        for k in np.flatnonzero(check):
+            seg = slice(k, k + 2)
+            pts = hermite_positions(q[seg], v[seg], h[k:k + 1], fine)[:, 0]  # (9, J)
+            length = np.abs(np.diff(pts, axis=0)).max(axis=1).sum()  # rad, largest joint, along the curve
+            m = max(4, int(np.ceil(length / self.resolution)))
+            pts = hermite_positions(q[seg], v[seg], h[k:k + 1], np.arange(1, m) / m)[:, 0]
+            hits[k] = any(self.collides(x) for x in pts)
+        return hits
