@@ -338,8 +338,10 @@ def test_fast_numpy_decoder_matches_the_torch_generator():
                     assert not np.allclose(out[0], out[-1], atol=1e-3)
 
 
-@pytest.mark.parametrize("compose", [False, True], ids=["first exemplar", "composed"])
-def test_fast_numpy_decoder_matches_the_retrieval_augmented_generator(compose):
+@pytest.mark.parametrize("compose,extra", [(False, {}), (True, {}),
+                                           (True, dict(blend_gain=0.5, warp_speed=1.4, warp_offset=6.0))],
+                         ids=["first exemplar", "composed", "composed, energy-keeping blend, wider warp"])
+def test_fast_numpy_decoder_matches_the_retrieval_augmented_generator(compose, extra):
     """The NumPy twin of a retrieval-augmented G (exemplars per sample) equals the torch module; with its
     edit layers zero (as training starts) G returns its first exemplar unchanged, or for a composing G the
     plan's starting blend of its exemplars, not re-timed."""
@@ -347,7 +349,7 @@ def test_fast_numpy_decoder_matches_the_retrieval_augmented_generator(compose):
     from t2a_model.model import ExemplarPlan, sample_z
 
     torch.manual_seed(4)
-    cfg = T2AConfig(n=32, n_x_proj=24, n_e_proj=16, n_e=16, z_rho=0.9, k_exemplars=3, compose=compose)
+    cfg = T2AConfig(n=32, n_x_proj=24, n_e_proj=16, n_e=16, z_rho=0.9, k_exemplars=3, compose=compose, **extra)
     E, G = TextEncoder(cfg), Generator(cfg)
     e = torch.randn(2, 5, cfg.n_e)
     mask = torch.tensor([[1] * 5, [1] * 3 + [0] * 2], dtype=torch.bool)
@@ -360,6 +362,9 @@ def test_fast_numpy_decoder_matches_the_retrieval_augmented_generator(compose):
         if compose:
             w = torch.softmax(torch.tensor([ExemplarPlan.FIRST_LOGIT, 0.0, 0.0]), 0)
             start = (w[None, :, None, None] * ex).sum(1)
+            if cfg.blend_gain:
+                mean = start.mean(1, keepdim=True)
+                start = mean + (start - mean) * (w * w).sum().pow(-cfg.blend_gain)
         torch.testing.assert_close(G(h.repeat_interleave(4, 0), mask.repeat_interleave(4, 0), z, ex), start)
         for p in (G.W_x.weight, G.W_x.bias, G.W_r.weight, *(G.plan.parameters() if compose else ())):
             p.copy_(torch.randn_like(p) * 0.3)
@@ -371,6 +376,25 @@ def test_fast_numpy_decoder_matches_the_retrieval_augmented_generator(compose):
             G(h, mask, z[:2])
         with pytest.raises(ValueError, match="exemplars"):
             FastGenerator(G)(h.numpy(), mask.numpy(), z[:2].numpy())
+
+
+def test_energy_keeping_blend_keeps_the_motion_of_uncorrelated_clips():
+    """A plain blend of motions that do not move together moves less than they do (its variance about the
+    mean posture is sum_j w_j^2 of theirs); the gain 0.5 gives it back, and leaves the mean posture and a
+    single clip alone."""
+    from t2a_model.model import compose_exemplars
+
+    g = torch.Generator().manual_seed(0)
+    ex = torch.randn(64, 3, 200, 6, generator=g)  # uncorrelated "motions"
+    w = torch.tensor([0.6, 0.3, 0.1]).expand(64, 3)
+    tau = torch.arange(200, dtype=torch.float32).expand(64, 200)
+    plain, kept = compose_exemplars(ex, w, tau), compose_exemplars(ex, w, tau, 0.5)
+    var = lambda x: x.var(1).mean().item()  # noqa: E731
+    assert var(plain) == pytest.approx(var(ex[:, 0]) * 0.46, rel=0.05)
+    assert var(kept) == pytest.approx(var(ex[:, 0]), rel=0.05)
+    torch.testing.assert_close(kept.mean(1), plain.mean(1))
+    one = torch.tensor([1.0, 0.0, 0.0]).expand(64, 3)
+    torch.testing.assert_close(compose_exemplars(ex, one, tau, 0.5), ex[:, 0])
 
 
 def test_composed_exemplars_blend_and_retime_real_clips():
@@ -403,7 +427,7 @@ def test_composed_exemplars_blend_and_retime_real_clips():
                       torch.randn(5, 3, T, 2))
     assert torch.allclose(w.sum(1), torch.ones(5)) and tau.min() >= 0 and tau.max() <= T - 1
     steps = tau.diff(dim=1)
-    assert steps.min() >= 0 and steps.max() <= ExemplarPlan.SPEED + 1e-5
+    assert steps.min() >= 0 and steps.max() <= cfg.warp_speed + 1e-5
 
 
 def test_sample_z_is_the_ar1_recursion_bit_for_bit():

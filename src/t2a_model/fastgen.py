@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import ExemplarPlan, Generator
+from .model import Generator
 
 
 class FastGenerator:
@@ -86,8 +86,8 @@ class FastGenerator:
         u = np.tanh(np.concatenate([s, z1, exemplars.mean(2, dtype=np.float32).reshape(B, k * nx)], 1) @ Wh + bh) @ Wo + bo
         w = np.exp(u[:, :k] - u[:, :k].max(1, keepdims=True))
         w /= w.sum(1, keepdims=True)
-        speed = np.exp(np.float32(np.log(ExemplarPlan.SPEED)) * np.tanh(u[:, k]))
-        offset = np.float32(ExemplarPlan.OFFSET) * np.tanh(u[:, k + 1])
+        speed = np.exp(np.float32(np.log(self.cfg.warp_speed)) * np.tanh(u[:, k]))
+        offset = np.float32(self.cfg.warp_offset) * np.tanh(u[:, k + 1])
         mid = np.float32((T - 1) / 2)
         tau = np.clip(mid + offset[:, None] + (np.arange(T, dtype=np.float32) - mid) * speed[:, None], 0, T - 1)
         i0 = np.clip(np.floor(tau), 0, T - 2).astype(np.int64)
@@ -95,7 +95,11 @@ class FastGenerator:
         rows = np.arange(B)[:, None, None]
         ex = exemplars.astype(np.float32, copy=False)
         r = ex[rows, np.arange(k)[None, :, None], i0[:, None, :]] * (1 - f) + ex[rows, np.arange(k)[None, :, None], i0[:, None, :] + 1] * f
-        return (w[:, :, None, None] * r).sum(1).astype(np.float32)
+        out = (w[:, :, None, None] * r).sum(1, dtype=np.float32)
+        if self.cfg.blend_gain:  # compose_exemplars' energy-keeping gain
+            mean = out.mean(1, keepdims=True)
+            out = mean + (out - mean) * ((w * w).sum(1) ** np.float32(-self.cfg.blend_gain))[:, None, None]
+        return out.astype(np.float32)
 
     def __call__(self, h: np.ndarray, mask: np.ndarray, z: np.ndarray | None, reps: int = 1,
                  exemplars: np.ndarray | None = None) -> np.ndarray:

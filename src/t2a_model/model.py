@@ -37,6 +37,15 @@ class T2AConfig:
     #: compose the edited clip from all k exemplars (blend weights and a time warp, :class:`ExemplarPlan`)
     #: instead of editing the first one alone
     compose: bool = False
+    #: a composing G's re-timing range: fastest speed (1/warp_speed the slowest) and largest shift, frames
+    warp_speed: float = 1.25
+    warp_offset: float = 3.0
+    #: energy-keeping blend: the composed clip's motion about its mean posture is scaled by (sum_j w_j^2)^-p
+    #: (0: a plain blend; 0.5: the variance of k uncorrelated motions kept; see :func:`compose_exemplars`)
+    blend_gain: float = 0.0
+    #: retrieval similarity: weight of the cosine of E's mean sentence states beside the lookup's
+    #: (t2a_model.retrieval.ExemplarBank.use_states; 0: the lookup's similarity alone)
+    state_weight: float = 0.0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -44,6 +53,18 @@ class T2AConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "T2AConfig":
         return cls(**{k: v for k, v in d.items() if k in cls.__dataclass_fields__})
+
+
+#: the settings of a retrieval-augmented G that a training schedule sets (t2a_model.train.SCHEDULES)
+RETRIEVAL_FIELDS = ("k_exemplars", "compose", "warp_speed", "warp_offset", "blend_gain", "state_weight")
+
+
+def retrieval_config(cfg: T2AConfig, sched: dict) -> T2AConfig:
+    """``cfg`` with the retrieval-augmented G's settings of a schedule (or a run's info) that it sets."""
+    import dataclasses
+
+    return dataclasses.replace(cfg, **{f: type(getattr(cfg, f))(sched[f]) for f in RETRIEVAL_FIELDS
+                                       if sched.get(f) is not None})
 
 
 def sample_z(batch: int, cfg: T2AConfig, generator: torch.Generator | None = None, device=None) -> torch.Tensor:
@@ -142,7 +163,8 @@ class ExemplarPlan(nn.Module):
 
     From the sentence (the mean of E's states over its words), the sample's first noise frame z_1 and the
     exemplars' mean poses, a small MLP gives blend weights w (softmax over the k clips) and a time warp
-    (a speed within [1/SPEED, SPEED] and an offset within +-OFFSET frames, about the clip's middle). The
+    (a speed within [1/warp_speed, warp_speed] and an offset within +-warp_offset frames, about the clip's
+    middle; :class:`T2AConfig`). The
     composed clip is sum_j w_j r^j(tau_t), each exemplar read at the warped time tau_t by linear
     interpolation (held at its ends): blends and re-timings of real motions stay close to real motions
     (measured in the model card), which a free per-frame edit does not. Its last layer starts at zero, so
@@ -150,14 +172,13 @@ class ExemplarPlan(nn.Module):
     """
 
     HIDDEN = 64
-    SPEED = 1.25  #: fastest re-timing (and 1/SPEED the slowest)
-    OFFSET = 3.0  #: largest time shift, frames
     FIRST_LOGIT = 2.0  #: the first exemplar's starting blend logit (the others 0)
 
     def __init__(self, cfg: T2AConfig):
         super().__init__()
         k = cfg.k_exemplars
         self.k, self.T = k, cfg.T_o
+        self.speed, self.offset = float(cfg.warp_speed), float(cfg.warp_offset)
         self.hidden = nn.Linear(cfg.n + cfg.n_z + k * cfg.n_x, self.HIDDEN)
         self.out = nn.Linear(self.HIDDEN, k + 2)
         nn.init.zeros_(self.out.weight)
@@ -171,22 +192,30 @@ class ExemplarPlan(nn.Module):
         s = (h * m).sum(1) / m.sum(1).clamp_min(1)
         u = self.out(torch.tanh(self.hidden(torch.cat((s, z1, exemplars.mean(2).flatten(1)), dim=-1))))
         w = torch.softmax(u[:, :self.k], dim=-1)
-        speed = torch.exp(np.log(self.SPEED) * torch.tanh(u[:, self.k]))
-        offset = self.OFFSET * torch.tanh(u[:, self.k + 1])
+        speed = torch.exp(np.log(self.speed) * torch.tanh(u[:, self.k]))
+        offset = self.offset * torch.tanh(u[:, self.k + 1])
         mid = (self.T - 1) / 2
         t = torch.arange(self.T, dtype=h.dtype, device=h.device)
         tau = (mid + offset[:, None] + (t - mid) * speed[:, None]).clamp(0, self.T - 1)
         return w, tau
 
 
-def compose_exemplars(exemplars: torch.Tensor, w: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
-    """sum_j w_j r^j(tau_t): exemplars (B, k, T, n_x), w (B, k), tau (B, T) in [0, T - 1] -> (B, T, n_x)."""
+def compose_exemplars(exemplars: torch.Tensor, w: torch.Tensor, tau: torch.Tensor, gain: float = 0.0) -> torch.Tensor:
+    """sum_j w_j r^j(tau_t): exemplars (B, k, T, n_x), w (B, k), tau (B, T) in [0, T - 1] -> (B, T, n_x).
+
+    A blend of motions that do not move together moves less than each of them: the variance of its
+    deviation from its mean posture is about sum_j w_j^2 of theirs. ``gain`` p > 0 scales that deviation
+    by (sum_j w_j^2)^-p (p = 0.5 keeps the variance; the mean posture over the clip stays the blend's)."""
     T = exemplars.shape[2]
     i0 = tau.detach().floor().clamp(0, T - 2).long()  # (B, T)
     f = (tau - i0.to(tau.dtype))[:, None, :, None]  # (B, 1, T, 1); the gradient reaches tau through f
     idx = i0[:, None, :, None].expand(-1, exemplars.shape[1], -1, exemplars.shape[3])
     r = exemplars.gather(2, idx) * (1 - f) + exemplars.gather(2, idx + 1) * f
-    return (w[:, :, None, None] * r).sum(1)
+    out = (w[:, :, None, None] * r).sum(1)
+    if gain:
+        mean = out.mean(1, keepdim=True)
+        out = mean + (out - mean) * (w * w).sum(1).pow(-gain)[:, None, None]
+    return out
 
 
 class Generator(nn.Module):
@@ -233,7 +262,7 @@ class Generator(nn.Module):
         if not self.cfg.compose:
             return exemplars[:, 0]
         w, tau = self.plan(h, mask, z[:, 0], exemplars)
-        return compose_exemplars(exemplars, w, tau)
+        return compose_exemplars(exemplars, w, tau, self.cfg.blend_gain)
 
     def make_residual(self) -> None:
         """Turn a decoder's output layer into the exemplar edit: W_x, b_x and x_0 zero (G then returns

@@ -112,10 +112,11 @@ class NearestCaptions:
         tfidf = q[terms] @ self._tfidf_cols[terms]
         return tfidf + self.glove_weight * (self._glove_rows @ self._glove_vector(tokens))
 
-    def candidates(self, sentence: str, exclude: Iterable[int] = ()) -> np.ndarray:
+    def candidates(self, sentence: str, exclude: Iterable[int] = (), similarity: np.ndarray | None = None) -> np.ndarray:
         """Indices of the ``k`` clips of the most similar captions, best first, leaving out the clip indices
-        ``exclude`` (t2a_model.retrieval leaves out a training sentence's own caption groups)."""
-        order = np.argsort(-self.similarity(sentence), kind="stable")
+        ``exclude`` (t2a_model.retrieval leaves out a training sentence's own caption groups); ``similarity``
+        (one value per training caption) in place of :meth:`similarity`'s."""
+        order = np.argsort(-(self.similarity(sentence) if similarity is None else similarity), kind="stable")
         seen = set(exclude)
         out: list[int] = []
         for si in order:

@@ -1,7 +1,10 @@
 """Retrieval for the retrieval-augmented G: real training clips of the training captions most like a sentence.
 
 The similarity is the caption lookup's (:class:`t2a_model.nearest.NearestCaptions`: TF-IDF cosine plus
-the cosine of IDF-weighted GloVe means). For a sentence, :meth:`ExemplarBank.candidates` walks down the
+the cosine of IDF-weighted GloVe means), and for a model with ``state_weight`` > 0 (:meth:`ExemplarBank.use_states`)
+that weight times the cosine of E's mean sentence states (centred on the training captions' mean): E was
+trained to turn sentences into actions, so captions of like motions get like states where their words
+differ ("a man drinks coffee" and "a woman sips tea"). For a sentence, :meth:`ExemplarBank.candidates` walks down the
 captions by similarity and collects their clips, ``candidates`` of them; each sample then gets ``k`` of
 those (:meth:`ExemplarBank.draw`): the first, which G edits, differs between the samples of a sentence
 while there are candidates left, as the lookup's draws do.
@@ -25,6 +28,22 @@ from .nearest import NearestCaptions
 CANDIDATES = 10  #: clips of the most similar captions a sample's exemplars are drawn from
 
 
+def mean_states(encoder, embedding, sentences: Sequence[str], batch: int = 256) -> np.ndarray:
+    """(len(sentences), n): the mean over its words of E's states for each sentence, the sentence state of
+    :meth:`ExemplarBank.use_states`. ``encoder`` maps word vectors (B, L, n_e) float32 to states (B, L, n)
+    (E in torch or its NumPy twin, so that training and sampling compute the same states); ``embedding``
+    is the model's word vectors. A sentence without a known word gets zeros."""
+    from .request import pad_batch
+
+    out = []
+    for i in range(0, len(sentences), batch):
+        e, mask = pad_batch([embedding.embed(s)[0] for s in sentences[i:i + batch]], embedding.dim)
+        h = np.asarray(encoder(e), np.float64)
+        m = mask[..., None].astype(np.float64)
+        out.append((h * m).sum(1) / np.maximum(m.sum(1), 1))
+    return np.concatenate(out) if out else np.zeros((0, 0))
+
+
 class ExemplarBank:
     """The training clips and the caption similarity that retrieves them (see the module docstring)."""
 
@@ -38,6 +57,32 @@ class ExemplarBank:
         # the caption groups each caption describes (a caption can occur in more than one)
         self._groups_of = [set(self.groups[c].tolist()) for c in self.lookup.clips_of]
         self._caption_index = {s: i for i, s in enumerate(self.lookup.sentences)}
+        self._states = None  # (encode, weight, mean state, centred unit caption states), see use_states
+
+    def use_states(self, encode, weight: float) -> None:
+        """Add ``weight`` times the cosine of sentence states to the similarity: ``encode`` maps a list of
+        sentences to their (N, n) states (the mean of E's states over the words); states are centred on the
+        mean of the training captions' and compared by cosine. ``weight`` 0 removes the term."""
+        weight = float(weight)
+        if not (np.isfinite(weight) and weight >= 0):
+            raise ValueError(f"state weight must be a finite number >= 0, got {weight!r}")
+        if not weight:
+            self._states = None
+            return
+        C = np.asarray(encode(self.lookup.sentences), np.float64)
+        mean = C.mean(0)
+        C = C - mean
+        C /= np.maximum(np.linalg.norm(C, axis=1, keepdims=True), 1e-12)
+        self._states = (encode, weight, mean, C)
+
+    def similarity(self, sentence: str) -> np.ndarray:
+        """(number of training captions,) the retrieval's similarity of ``sentence`` to each caption."""
+        sim = self.lookup.similarity(sentence)
+        if self._states is not None:
+            encode, weight, mean, C = self._states
+            v = np.asarray(encode([sentence])[0], np.float64) - mean
+            sim = sim + weight * (C @ (v / max(np.linalg.norm(v), 1e-12)))
+        return sim
 
     @classmethod
     def from_dataset(cls, data=None, split_seed: int = 0, **kw) -> "ExemplarBank":
@@ -55,7 +100,8 @@ class ExemplarBank:
         """Clip indices (``candidates`` of them, best first) of the captions most similar to ``sentence``,
         leaving out the clips of ``exclude_groups``."""
         skip = sorted(set(exclude_groups))
-        out = self.lookup.candidates(sentence, np.flatnonzero(np.isin(self.groups, skip)).tolist() if skip else ())
+        out = self.lookup.candidates(sentence, np.flatnonzero(np.isin(self.groups, skip)).tolist() if skip else (),
+                                     similarity=self.similarity(sentence))
         if not len(out):
             raise ValueError(f"no clip left to retrieve for {sentence!r} outside caption groups {skip}")
         return out

@@ -8,7 +8,6 @@ val). ``--export DIR``: ``DIR/t2a_baseline`` and ``DIR/t2a_gan``, or ``DIR/t2a_r
 from __future__ import annotations
 
 import csv
-import dataclasses
 import logging
 import os
 from pathlib import Path
@@ -16,7 +15,7 @@ from pathlib import Path
 import torch
 
 from .checkpoint import save_model_dir
-from .model import Autoencoder, Generator, T2AConfig
+from .model import Autoencoder, Generator, T2AConfig, retrieval_config
 
 log = logging.getLogger("t2a_model.train")
 
@@ -105,7 +104,7 @@ def export(run: Path, out: Path, cfg: T2AConfig, emb, info: dict, device="cpu", 
         if s1_best.is_file() and s2_best.is_file():
             ck, ck2 = load(s1_best, device), load(s2_best, device)
             ae.load_state_dict(ck["model"])
-            G = Generator(dataclasses.replace(cfg, k_exemplars=k, compose=bool(info.get("compose")))).to(device)
+            G = Generator(retrieval_config(cfg, info)).to(device)
             G.load_state_dict(ck2["G"])
             save_model_dir(out / "t2a_retrieval", G.cfg, ae.E, G, emb, "retrieval",
                            {**info, "stage1_epoch": ck["epoch"], "stage2_epoch": ck2["epoch"], **_val_figures(ck2)},

@@ -65,6 +65,21 @@ class Text2Action:
             except DatasetError as exc:
                 raise ValueError(f"the retrieval-augmented model {self.path} edits training clips of similar "
                                  f"sentences, read from the dataset ($T2A_DATA): {exc}") from None
+            if self.cfg.state_weight:
+                self.bank.use_states(self.sentence_states, self.cfg.state_weight)
+
+    def sentence_states(self, sentences: Sequence[str]) -> np.ndarray:
+        """(len(sentences), n): E's states averaged over each sentence's words (the retrieval's sentence
+        state, :func:`t2a_model.retrieval.mean_states`)."""
+        from .retrieval import mean_states
+
+        if self._fast is not None:
+            encoder = self._fast[0]
+        else:
+            def encoder(e):
+                with torch.inference_mode():
+                    return self.E(torch.from_numpy(e).to(self.device)).float().cpu().numpy()
+        return mean_states(encoder, self.embedding, list(sentences))
 
     @classmethod
     def load(cls, path: str | os.PathLike | None = None, device: str = "cpu", data=None) -> "Text2Action":

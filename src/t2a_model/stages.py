@@ -12,7 +12,6 @@ runs the stages is :mod:`t2a_model.train`.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import time
@@ -23,7 +22,8 @@ import torch
 
 from . import losses
 from .corpus import Corpus, batches
-from .model import Autoencoder, Discriminator, Generator, autoencoder_loss, discriminator_loss, generator_loss, sample_z
+from .model import (Autoencoder, Discriminator, Generator, autoencoder_loss, discriminator_loss, generator_loss,
+                    retrieval_config, sample_z)
 from .rundir import LossLog, load_checkpoint, plot_losses, save_checkpoint
 from .validation import stage2_score, validate_stage1, validate_stage2
 
@@ -155,7 +155,7 @@ def stage2_generator(ae: Autoencoder, sched: dict) -> Generator:
     k = int(sched.get("k_exemplars") or 0)
     if not k:
         return ae.G
-    G = Generator(dataclasses.replace(ae.cfg, k_exemplars=k, compose=bool(sched.get("compose")))).to(ae.G.x0.device)
+    G = Generator(retrieval_config(ae.cfg, sched)).to(ae.G.x0.device)
     missing, unexpected = G.load_state_dict(ae.G.state_dict(), strict=False)
     assert all(m == "W_r.weight" or m.startswith("plan.") for m in missing) and not unexpected, (missing, unexpected)
     G.make_residual()

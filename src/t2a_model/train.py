@@ -66,9 +66,12 @@ SCHEDULES = {
 #: composes k retrieved exemplar clips (blend and re-timing, model.ExemplarPlan) and edits the result, from stage
 #: 1's decoder with its edit layers zero (it starts as a blend of real clips); the novelty band holds the sample's
 #: distance from its first exemplar, ``resid_max`` caps the free per-frame edit on top of the composition
+#: and exemplars retrieved by E's sentence states as well (``state_weight``), the blend's motion kept
+#: (``blend_gain``), a wider re-timing (``warp_speed``, ``warp_offset``) and a tighter cap on the free edit:
+#: the free edit costs realism, re-timing does not (models/MODEL_CARD.md)
 SCHEDULES["retrieval"] = dict(SCHEDULES["cpu"], epochs2=10, k_exemplars=3, compose=True, lr_g=3e-4, rec=0.0,
-                              match_g=0.3, novelty=1.0, novelty_min=0.09, novelty_max=0.13, resid=1.0, resid_max=0.03,
-                              settle=())
+                              match_g=0.3, novelty=1.0, novelty_min=0.09, novelty_max=0.13, resid=1.0, resid_max=0.015,
+                              state_weight=0.5, blend_gain=0.5, warp_speed=1.33, warp_offset=6.0, settle=())
 
 
 def parse_args(argv=None):
@@ -190,6 +193,23 @@ def _setup(args, sched: dict, ds, run: Path, device) -> tuple[Autoencoder, Pretr
     return ae, emb, train, val, info
 
 
+def _use_states(ae, emb, train: Corpus, val: Corpus, weight: float) -> None:
+    """The bank's similarity gains E's sentence states (t2a_model.retrieval), and the corpora their candidates
+    from it; E is stage 1's, frozen in stage 2, and the exported model retrieves with the same states."""
+    from .retrieval import mean_states
+
+    ae.cfg.state_weight = weight
+    device = ae.G.x0.device
+
+    @torch.no_grad()
+    def encoder(e):
+        return ae.E.eval()(torch.from_numpy(e).to(device)).float().cpu().numpy()
+
+    train.bank.use_states(lambda ss: mean_states(encoder, emb, ss), weight)
+    train.attach_bank(train.bank, training=True)
+    val.attach_bank(train.bank, training=False)
+
+
 def main(argv=None) -> int:
     """``python -m t2a_model.train``: stage 1, stage 2 or both, then ``train_info_stage*.json`` and the export;
     returns the exit status (2: an invalid option, no dataset, or stage 2 without stage 1's checkpoint)."""
@@ -221,6 +241,8 @@ def main(argv=None) -> int:
             print(f"error: stage 2 needs stage 1's {s1_best}; run --stage 1 first", file=sys.stderr)
             return 2
         ae.load_state_dict(load(s1_best, device)["model"])
+        if sched.get("state_weight"):  # retrieval by stage 1's (frozen) E as well: candidates anew
+            _use_states(ae, emb, train, val, float(sched["state_weight"]))
         validation = {"emb": emb, "ds": ds, "matcher": _matcher(args.matcher) if not args.tiny or args.matcher else None}
         info["stage2_best_score"] = run_stage2(ae, train, val, sched, args, run, amp, loss_log, t_start, validation,
                                                info["real_within_group_distance"])
