@@ -62,3 +62,36 @@ def test_a_new_sentence_retrieves_the_captions_like_it_and_samples_differ():
         bank.candidates("a man waves", exclude_groups=set(range(len(VERBS) * 2)))
     with pytest.raises(ValueError, match="candidates must be"):
         ExemplarBank(clips, candidates=0)
+
+
+def test_sentence_states_retrieve_like_motions_where_the_words_differ_and_keep_the_exclusion():
+    """With E's states in the similarity (state_weight), a sentence whose words are in no caption still
+    retrieves the captions whose states are like its own; training sentences still never retrieve their
+    own caption groups; weight 0 gives the lookup's similarity back."""
+    clips = _clips()
+    bank = ExemplarBank(clips, candidates=6)
+    lookup_only = bank.candidates("a person sips tea")
+    # a stand-in for E's mean states: one direction per verb, and "sips" on the "dances" direction (which
+    # the words' own similarity would not give: without states the lookup finds the "drinks" captions)
+    axis = {v: i for i, v in enumerate(VERBS)} | {"sips": VERBS.index("dances")}
+
+    def encode(sentences):
+        out = np.full((len(sentences), 8), 0.01)
+        for r, s in enumerate(sentences):
+            for w in s.split():
+                if w in axis:
+                    out[r, axis[w]] += 1.0
+        return out
+
+    bank.use_states(encode, 2.0)
+    cand = bank.candidates("a person sips tea")
+    assert {clips[i].captions[0].split()[2] for i in lookup_only} == {"drinks"}
+    assert {clips[i].captions[0].split()[2] for i in cand} == {"dances"}
+    sentences = sorted({s for c in clips for s in c.captions})
+    for s, row in zip(sentences, bank.training_candidates(sentences)):
+        own = {c.group for c in clips if s in c.captions}
+        assert not own & set(bank.groups[row].tolist()), (s, own)
+    bank.use_states(encode, 0.0)
+    np.testing.assert_array_equal(bank.candidates("a person sips tea"), lookup_only)
+    with pytest.raises(ValueError, match="state weight"):
+        bank.use_states(encode, -1.0)
