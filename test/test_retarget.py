@@ -240,11 +240,17 @@ def test_timed_curve_is_contact_free_where_it_leaves_the_straight_path(rt, real_
         assert_within_limits(rt, traj)
 
 
-@pytest.mark.parametrize("route", [BlendRoute.VIA_REST, BlendRoute.ELBOWS_BENT_VIA_REST], ids=lambda r: r.value)
-def test_blend_leaves_the_straight_path_when_it_collides(rt, route):
-    """A start whose straight path to the first frame crosses the body or the other arm
-    (and, for the second route, whose straight path to the rest posture does too): the
-    blend goes through the rest posture, bending the elbows first in the second case."""
+def _chain_time(rt, *pts) -> float:
+    """s: rest-to-rest cubics along the straight legs through ``pts``."""
+    from baxter_sim.timescale import rest_to_rest
+
+    return sum(rest_to_rest(a, b, rt.max_velocity, rt.max_acceleration)[0][-1] for a, b in zip(pts[:-1], pts[1:]))
+
+
+def test_blend_leaves_the_straight_path_when_it_collides(rt, loaded_meshes):
+    """A start whose straight path to the first frame crosses the body or the other arm, while the
+    path through the rest posture is free: the planner's route is contact-free, and no slower than
+    that one (the rest posture is in its roadmap, and it takes the quickest free chain)."""
     rng = np.random.default_rng(3)
     col, res = rt.collision, rt.config.path_resolution
 
@@ -257,25 +263,69 @@ def test_blend_leaves_the_straight_path_when_it_collides(rt, route):
     rest = rt.rest_posture
     for _ in range(5000):
         start = rng.uniform(rt.lower, rt.upper)
-        if col.in_collision(rt.ik.full_q(start)) or free(start, first):
-            continue
-        bent = start.copy()
-        bent[[3, 10]] = rest[[3, 10]]  # right_e1, left_e1
-        if route is BlendRoute.VIA_REST and free(start, rest, first):
-            break
-        if route is not BlendRoute.VIA_REST and not free(start, rest) and free(start, bent, rest, first):
+        if not col.in_collision(rt.ik.full_q(start)) and not free(start, first) and free(start, rest, first):
             break
     else:
-        pytest.fail(f"no start found for the route {route!r}")
+        pytest.fail("no start found whose straight path collides and whose path via the rest posture is free")
     out = rt.retarget_with_info(poses, start=start)
     traj = out.trajectory
-    assert out.blend_route is route
+    assert out.blend_route is BlendRoute.PLANNED
     blend = traj.positions[: out.frame_offset + 1]
-    assert np.abs(blend - rest).max(axis=1).min() < 1e-9, "the blend passes through the rest posture"
-    if route is not BlendRoute.VIA_REST:
-        assert np.abs(blend - bent).max(axis=1).min() < 1e-9, "the blend bends the elbows first"
+    _assert_contact_free(rt, loaded_meshes, blend)
+    assert out.blend_duration <= _chain_time(rt, start, rest, first) + 1e-9
     assert_within_limits(rt, traj)
     assert rt.retarget_with_info(poses, start=rest).blend_route is BlendRoute.DIRECT
+
+
+def test_a_start_at_the_first_frame_takes_no_time(rt):
+    """The robot stands at the clip's first frame (or within 0.1 mrad of it): no blend, the trajectory
+    is the clip's own from t = 0; a start 1 mrad away blends in a fraction of a second."""
+    rng = np.random.default_rng(9)
+    poses = random_sequence(rng, t=12)
+    plain = rt.retarget(poses)
+    for start in (plain.positions[0], plain.positions[0] + 5e-5):
+        res = rt.retarget_with_info(poses, start=start)
+        assert res.blend_route is BlendRoute.AT_FIRST_FRAME
+        assert res.blend_duration == 0.0 and res.frame_offset == 0
+        np.testing.assert_array_equal(res.trajectory.positions, plain.positions)
+        np.testing.assert_array_equal(res.trajectory.times, plain.times)
+    near = rt.retarget_with_info(poses, start=plain.positions[0] + 1e-3)
+    assert near.blend_route is BlendRoute.DIRECT and 0.0 < near.blend_duration <= 0.1 + 1e-9
+
+
+#: clips (dataset ids) whose frames touch the body or the other arm (issue 23); each one's first frame is
+#: planned to from the bridge's start poses and from the end of the clip before it (load order)
+NAMED_HARD_CLIPS = ("0003", "1822", "1830", "2167", "1139")
+
+
+@pytest.mark.parametrize("clip_id", NAMED_HARD_CLIPS)
+def test_blend_planner_on_the_named_hard_starts(rt, loaded_meshes, real_data, clip_id):
+    """From the "neutral" and "zero" start poses and from the previous clip's last frame to the first frame:
+    a route (never the in-collision fallback), contact-free by coal on the loaded meshes at 0.005 rad
+    (margin 0, as the bridge checks), within the limits, and the same on every call and on a fresh
+    retargeter (the budget counts collision checks)."""
+    from baxter_sim.poses import NAMED_POSES
+    from baxter_sim.trajectory import Trajectory
+    from t2a_model.data import load_dataset
+
+    clips = load_dataset(real_data).clips
+    k = next(i for i, c in enumerate(clips) if c.clip_id == clip_id)
+    first = rt.solve_frames(clips[k].action)[0][0]
+    starts = {n: np.array(NAMED_POSES[n]["right"] + NAMED_POSES[n]["left"]) for n in ("neutral", "zero")}
+    starts["previous clip"] = rt.solve_frames(clips[k - 1].action)[0][-1]
+    fresh = Retargeter(rt.robot)
+    for name, start in starts.items():
+        t, q, v, route = rt.blend.plan(start, first)
+        assert route in (BlendRoute.DIRECT, BlendRoute.PLANNED), (name, route)
+        np.testing.assert_array_equal(q[0], start)
+        np.testing.assert_allclose(q[-1], first, atol=1e-12)
+        _assert_contact_free(rt, loaded_meshes, q)
+        assert_within_limits(rt, Trajectory(ARM_JOINTS, q, v, t))
+        for other in (rt, fresh):
+            t2, q2, _, route2 = other.blend.plan(start, first)
+            assert route2 is route
+            np.testing.assert_array_equal(q2, q)
+            np.testing.assert_array_equal(t2, t)
 
 
 @pytest.mark.parametrize("margin", [None, 0.02], ids=["checker margin", "repair margin"])
@@ -565,15 +615,15 @@ def _old_routes_collide(rt, start, first) -> bool:
 
 @pytest.mark.parametrize("case", list(_HARD_BLENDS))
 def test_blend_finds_a_free_route_where_the_old_routes_collide(rt, loaded_meshes, case):
-    """Direct, via rest and elbows-bent-via-rest all collide (the blend was IN_COLLISION, the
-    bridge rejected it): the blend now goes arm by arm or through searched via-points, its
-    path is contact-free at 0.005 rad, within the limits, and the same on every call."""
+    """Direct, via rest and elbows-bent-via-rest all collide (these blends once had no route and the
+    bridge rejected them): the planner's route is contact-free at 0.005 rad, within the limits, and
+    the same on every call."""
     from baxter_sim.trajectory import Trajectory
 
     start, first = (np.array(x) for x in _HARD_BLENDS[case])
     assert _old_routes_collide(rt, start, first)
     t, q, v, route = rt.blend.plan(start, first)
-    assert route in (BlendRoute.VIA_ARM_POSTURES, BlendRoute.SEARCHED)
+    assert route is BlendRoute.PLANNED
     np.testing.assert_array_equal(q[0], start)
     np.testing.assert_allclose(q[-1], first, atol=1e-12)
     _assert_contact_free(rt, loaded_meshes, q)
@@ -596,7 +646,7 @@ def test_blend_between_dataset_clips_that_had_no_free_route(rt, loaded_meshes, r
     poses = clips[671].action
     res = rt.retarget_with_info(poses, start=start)
     assert _old_routes_collide(rt, start, rt.solve_frames(poses)[0][0])
-    assert res.blend_route is BlendRoute.SEARCHED
+    assert res.blend_route is BlendRoute.PLANNED
     traj = res.trajectory
     _assert_contact_free(rt, loaded_meshes, traj.positions[: res.frame_offset + 1])
     assert_within_limits(rt, traj)
@@ -604,8 +654,8 @@ def test_blend_between_dataset_clips_that_had_no_free_route(rt, loaded_meshes, r
 
 
 def test_blend_from_a_start_within_the_margin_moves_out_of_contact_first(rt, loaded_meshes):
-    """A start within the collision margin (not touching): the blend first moves straight out
-    of the margin, then takes a free route; no point after the start touches."""
+    """A start within the collision margin (not touching): the blend's first leg is contact-free and ends
+    outside the margin, the rest keep the margin; no point after the start touches."""
     from baxter_sim.trajectory import Trajectory
 
     start, first = (np.array(x) for x in _HARD_BLENDS["clip 0 -> 1"])
@@ -615,9 +665,9 @@ def test_blend_from_a_start_within_the_margin_moves_out_of_contact_first(rt, loa
     assert inside
     s = inside[0]
     t, q, v, route = rt.blend.plan(s, first)
-    assert route is BlendRoute.OUT_OF_CONTACT_FIRST
-    out = q[np.flatnonzero(np.abs(v).max(axis=1) == 0)[1]]  # the first stop after the start
-    assert not col.in_collision(fq(out)) and np.abs(out - s).max() <= 1.0
+    assert route in (BlendRoute.DIRECT, BlendRoute.PLANNED)
+    stops = q[np.flatnonzero(np.abs(v).max(axis=1) == 0)]
+    assert all(not col.in_collision(fq(x)) for x in stops[1:])
     _assert_contact_free(rt, loaded_meshes, q, skip_first=True)
     assert_within_limits(rt, Trajectory(ARM_JOINTS, q, v, t))
     np.testing.assert_array_equal(rt.blend.plan(s, first)[1], q)

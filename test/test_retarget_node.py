@@ -255,11 +255,11 @@ def test_status_names_the_blend_only_when_there_is_a_start(node_io):
     for _ in range(500):  # about one random start in 15 needs the detour
         s = rng.uniform(rt.lower, rt.upper)
         starts.setdefault(rt.retarget_with_info(poses, start=s).blend_route, s)
-        if BlendRoute.DIRECT in starts and BlendRoute.VIA_REST in starts:
+        if BlendRoute.DIRECT in starts and BlendRoute.PLANNED in starts:
             break
     else:
         pytest.fail(f"no start found for both routes: {set(starts)}")
-    for route, words in ((BlendRoute.DIRECT, None), (BlendRoute.VIA_REST, "blend via rest posture: the straight path")):
+    for route, words in ((BlendRoute.DIRECT, None), (BlendRoute.PLANNED, "blend via planned waypoints: the straight path")):
         js = JointState(name=list(ARM_JOINTS), position=starts[route].tolist())
         for _ in range(5):
             state_pub.publish(js)

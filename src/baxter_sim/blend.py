@@ -1,9 +1,16 @@
 """The start blend: from the robot's configuration to a clip's first frame, collision-free (no ROS, no torch).
 
-:class:`BlendPlanner` finds a chain of straight joint-space legs whose checked points are all
-collision-free (:class:`~baxter_sim.pathcheck.PathChecker`) and times each leg as a rest-to-rest
-cubic (:func:`~baxter_sim.timescale.rest_to_rest`); :class:`BlendRoute` says which route it took.
-Units: rad, s.
+:class:`BlendPlanner` is one planner, RRT-connect in joint space (Kuffner and LaValle, 2000): two trees,
+rooted at the start and at the first frame, grown toward samples by straight legs of at most
+:attr:`BlendPlanner.STEP` rad whose points are all collision-free (:class:`~baxter_sim.pathcheck.PathChecker`,
+as the frames' paths are checked) until they meet, then shortcut. Its first samples are the routes that
+usually work: the first frame itself (the straight path), then, quickest first, the rest posture, the start
+with the elbows bent, and postures in which each arm is at its start, first-frame, rest, elbow-bent or
+opened-sideways posture (one arm moves while the other holds). Then seeded random samples about those and,
+one in four, anywhere within the joint limits, which makes it find a route whenever one exists, given
+enough samples. The budget counts collision checks, not seconds, so that the route is the same on any
+machine. Each leg is timed as a rest-to-rest cubic (:func:`~baxter_sim.timescale.rest_to_rest`), which
+stays on the checked straight leg. Units: rad, s.
 """
 
 from __future__ import annotations
@@ -12,35 +19,43 @@ from enum import Enum
 
 import numpy as np
 
-from .ik import BoneIK
 from .pathcheck import PathChecker
 from .timescale import rest_to_rest
+
+#: rad (largest joint): a start this close to the first frame is the first frame: no blend. Far below the
+#: bridge's goal tolerance (0.02 rad) and what a first point may lie from the robot (safety.JUMP_TOLERANCE)
+AT_FIRST_FRAME = 1e-4
 
 
 class BlendRoute(Enum):
     """How a trajectory gets from its start configuration to the first pose frame."""
 
     NONE = "none"  #: no start given: the trajectory begins at the first frame
+    AT_FIRST_FRAME = "at the first frame"  #: the start is the first frame (:data:`AT_FIRST_FRAME`): no blend
     DIRECT = "direct"  #: the straight joint-space path
-    VIA_REST = "via rest posture"  #: the straight path collides; through the rest posture
-    ELBOWS_BENT_VIA_REST = "elbows bent, via rest posture"  #: that collides too; elbows first
-    #: those collide too: the shortest route through arm-by-arm postures (one arm at a time to
-    #: its start, rest, first-frame, elbows-bent or opened-sideways posture while the other holds)
-    VIA_ARM_POSTURES = "via arm-by-arm postures"
-    SEARCHED = "via searched waypoints"  #: those collide too: a seeded RRT-connect search
-    #: the start is within the collision margin: first straight out of it (contact-free), then a route
-    OUT_OF_CONTACT_FIRST = "out of contact first"
-    IN_COLLISION = "direct, in collision"  #: every route collides; the straight path anyway
+    PLANNED = "via planned waypoints"  #: the straight path collides: through via-points of :class:`BlendPlanner`
+    #: no free route within the budget (a start in contact has none): the straight path anyway, which the
+    #: bridge's check rejects where it collides
+    IN_COLLISION = "direct, in collision"
 
 
 class BlendPlanner:
-    """Start blends of the retargeter (``config``: the :class:`~baxter_sim.retarget.RetargetConfig`;
-    ``paths`` None: no collision check, the direct path). :meth:`set_limits` sets the velocity and
-    acceleration limits (rad/s, rad/s^2, (14,)) the legs are timed with."""
+    """Start blends of the retargeter (``paths`` None: no collision check, the direct path).
 
-    def __init__(self, ik: BoneIK, paths: PathChecker | None, config, rest_posture: np.ndarray,
-                 lower: np.ndarray, upper: np.ndarray, elbows: list[int]):
-        self.ik, self.paths, self.config = ik, paths, config
+    ``budget``: collision checks one blend may make; ``rest_posture`` (14,) rad, collision-free;
+    ``lower``, ``upper`` (14,) rad: the joint limits; ``elbows``: the indices of the e1 joints.
+    :meth:`set_limits` sets the velocity and acceleration limits (rad/s, rad/s^2, (14,)) of the legs.
+    """
+
+    STEP = 0.4  #: rad (largest joint): the longest leg a tree grows by at once
+    SPREAD = 0.6  #: rad: the spread of the random samples about the seed postures
+    OPEN_S0 = 0.8  #: rad: an opened-sideways arm posture turns s0 this far outward from the rest posture
+    UNIFORM_EVERY = 4  #: one in this many random postures is uniform within the joint limits
+    SEED = 0  #: of the random postures
+
+    def __init__(self, paths: PathChecker | None, budget: int, rest_posture: np.ndarray, lower: np.ndarray,
+                 upper: np.ndarray, elbows: list[int]):
+        self.paths, self.budget = paths, int(budget)
         self.rest_posture, self.lower, self.upper, self._elbows = rest_posture, lower, upper, elbows
         self.n_joints = len(rest_posture)
 
@@ -48,73 +63,79 @@ class BlendPlanner:
         self.max_velocity, self.max_acceleration = max_velocity, max_acceleration
 
     def plan(self, start: np.ndarray, first: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, BlendRoute]:
-        """Rest-to-rest move(s) from ``start`` to the first frame, along straight legs that are
-        all collision-free (checked as :meth:`~baxter_sim.pathcheck.PathChecker.first_hit` checks them), through the first
-        route found of:
-
-        1. direct; through the rest posture; bending the elbows to the rest posture's first
-           (the hands come up from the body), then through the rest posture;
-        2. :attr:`BlendRoute.VIA_ARM_POSTURES`: the quickest chain of postures in which each
-           arm is at one of its own start, first-frame, rest, elbow-bent or opened-sideways
-           postures (:meth:`_arm_postures`), so that one arm can move while the other holds;
-        3. :attr:`BlendRoute.SEARCHED`: a seeded RRT-connect search (:meth:`_rrt_connect`).
-
-        2 and 3 share ``blend_search_points`` checked path points, so the search is bounded
-        and deterministic. A start within the collision margin first moves straight out of
-        it (:meth:`_out_of_contact`; :attr:`BlendRoute.OUT_OF_CONTACT_FIRST`). (times,
-        positions, velocities, route); :attr:`BlendRoute.IN_COLLISION` (the direct path)
-        when no route is found."""
-        cfg = self.config
+        """(times (M,) s from 0, positions (M, 14), velocities (M, 14), route) of the blend from ``start``
+        (within the joint limits, at rest) to ``first``, at rest at every via-point; one point (``start``)
+        where the start is the first frame."""
+        if np.abs(first - start).max() <= AT_FIRST_FRAME:
+            return np.zeros(1), start[None].copy(), np.zeros((1, len(start))), BlendRoute.AT_FIRST_FRAME
         points, route = [start, first], BlendRoute.DIRECT
         if self.paths is not None:
-            legs = _Legs(self.paths, cfg.blend_search_points)
-            pre = []
-            if self.paths.collides(start):
-                out = self._out_of_contact(start, first, legs, max_points=legs.left // 3)
-                if out is not None:
-                    pre, start = [start], out
-            found = self._blend_route(start, first, legs)
+            found = self.route(start, first)
             if found is None:
-                route = BlendRoute.IN_COLLISION  # the direct path from the start as given
+                route = BlendRoute.IN_COLLISION
             else:
-                route, via = found
-                points = [*pre, *via]
-                if pre:
-                    route = BlendRoute.OUT_OF_CONTACT_FIRST
+                points, route = found, (BlendRoute.DIRECT if len(found) == 2 else BlendRoute.PLANNED)
         T, Q, V = [np.zeros(1)], [points[0][None]], [np.zeros((1, len(start)))]
         for a, b in zip(points[:-1], points[1:]):
-            t, q, v = rest_to_rest(a, b, self.max_velocity, self.max_acceleration, sample_dt=cfg.frame_dt)
+            t, q, v = rest_to_rest(a, b, self.max_velocity, self.max_acceleration, sample_dt=0.1)
             T.append(T[-1][-1] + t[1:])
             Q.append(q[1:])
             V.append(v[1:])
         return np.concatenate(T), np.concatenate(Q), np.concatenate(V), route
 
-    def _blend_route(self, start, first, legs: "_Legs"):
-        """(route, points from ``start`` to ``first``) of :meth:`plan`'s steps 1 to 3, or None."""
-        rest = self.rest_posture
-        bent = start.copy()
-        bent[self._elbows] = rest[self._elbows]
-        for r, pts in ((BlendRoute.DIRECT, [start, first]), (BlendRoute.VIA_REST, [start, rest, first]),
-                       (BlendRoute.ELBOWS_BENT_VIA_REST, [start, bent, rest, first])):
-            if legs.route_free(pts):
-                return r, pts
-        pts = self._via_arm_postures(start, first, legs, max_points=legs.left // 3)
-        if pts is not None:
-            return BlendRoute.VIA_ARM_POSTURES, pts
-        pts = self._rrt_connect(start, first, legs)
-        if pts is not None:
-            return BlendRoute.SEARCHED, pts
+    def route(self, start: np.ndarray, first: np.ndarray) -> list[np.ndarray] | None:
+        """The via-points [start, ..., first] of a chain of collision-free straight legs, or None when the
+        budget runs out first. A start within the collision margin (not in contact) may leave it: the legs
+        out of it are checked for contact only (margin 0) and must end outside the margin."""
+        legs = _Legs(self.paths, self.budget, start)
+        trees = [_Tree(start), _Tree(first)]
+        for x in self._samples(start, first):
+            if legs.spent:
+                return None
+            a, b = trees
+            ka = a.connect(x, legs, self.STEP)
+            if ka is None:  # blocked at once: the other tree's turn
+                trees.reverse()
+                continue
+            kb = b.connect(a.points[ka], legs, self.STEP)
+            if kb is not None and b.points[kb] is a.points[ka]:
+                path = a.chain(ka)[::-1] + b.chain(kb)[1:]
+                if path[0] is not start:
+                    path = path[::-1]
+                return self._shortcut(_collinear_merged(path), legs)
+            trees.reverse()
         return None
 
-    #: rad: the opened-sideways arm posture turns s0 this far outward from the rest posture
-    _OPEN_S0 = 0.8
+    def _samples(self, start: np.ndarray, first: np.ndarray):
+        """The samples, fixed ones first: the first frame (the straight path); then the rest posture, the
+        start with the elbows at the rest posture's, and the postures made of one :meth:`_arm_postures`
+        candidate per arm, quickest first (rest-to-rest time from the start plus to the first frame); then
+        seeded random ones (:meth:`_random`)."""
+        yield first
+        arms = self._arm_postures(start, first)
+        bent = start.copy()
+        bent[self._elbows] = self.rest_posture[self._elbows]
+        fixed = np.array([self.rest_posture, bent] + [np.concatenate([r, lf]) for r in arms[0] for lf in arms[1]])
+        for k in np.argsort(self._leg_time(start, fixed) + self._leg_time(fixed, first), kind="stable"):
+            if not any(np.array_equal(fixed[k], y) for y in (start, first)):
+                yield fixed[k]
+        rng = np.random.default_rng(self.SEED)
+        while True:
+            yield self._random(rng, arms)
 
-    def _arm_postures(self, start: np.ndarray, first: np.ndarray) -> list[np.ndarray]:
-        """Candidate postures (7,) rad of each arm [right, left] for the blend's via-points:
-        the arm's start, first-frame and rest postures; start and first frame with the elbow
-        (e1) at the rest posture's; and start, first frame and rest opened sideways (s0 turned
-        ``_OPEN_S0`` outward, e0 and e1 at the rest posture's: the hand away from the body
-        and the other arm)."""
+    def _random(self, rng, arms: list[list[np.ndarray]]) -> np.ndarray:
+        """A seeded random sample: each arm on the segment between two of its :meth:`_arm_postures`,
+        spread by :attr:`SPREAD`; or, one in :attr:`UNIFORM_EVERY`, anywhere within the joint limits."""
+        if rng.integers(self.UNIFORM_EVERY) == 0:
+            return rng.uniform(self.lower, self.upper)
+        x = np.concatenate([_between(c, rng) for c in arms])
+        return np.clip(x + rng.normal(scale=self.SPREAD, size=len(x)), self.lower, self.upper)
+
+    def _arm_postures(self, start: np.ndarray, first: np.ndarray) -> list[list[np.ndarray]]:
+        """Candidate postures (7,) rad of each arm [right, left]: the arm's start, first-frame and rest
+        postures; start and first frame with the elbow (e1) at the rest posture's; and start, first frame
+        and rest opened sideways (s0 turned :attr:`OPEN_S0` outward, e0 and e1 at the rest posture's:
+        the hand away from the body and the other arm)."""
         rest, n = self.rest_posture, self.n_joints // 2
         out = []
         for arm, outward in ((0, -1.0), (1, 1.0)):  # right s0 < 0 and left s0 > 0 turn outward
@@ -127,7 +148,7 @@ class BlendPlanner:
                 cands.append(b)
             for x in (s, f, r):
                 o = x.copy()
-                o[0] = r[0] + outward * self._OPEN_S0
+                o[0] = r[0] + outward * self.OPEN_S0
                 o[2:4] = r[2:4]  # e0, e1
                 cands.append(o)
             lo, hi = self.lower[sl], self.upper[sl]
@@ -145,231 +166,110 @@ class BlendPlanner:
         d = np.abs(b - a)
         return np.maximum(1.5 * d / self.max_velocity, np.sqrt(6.0 * d / self.max_acceleration)).max(axis=-1)
 
-    def _via_arm_postures(self, start, first, legs: "_Legs", max_points: int) -> list[np.ndarray] | None:
-        """The quickest chain start -> ... -> first (in rest-to-rest time) through the postures
-        made of one :meth:`_arm_postures` candidate per arm whose straight legs are free;
-        the legs are checked lazily, along the quickest chain not yet known to collide; None
-        after ``max_points`` checked points (of 117 blends whose first three routes collide,
-        on the dataset, 90% found one within 390 points, and the rest is better left to
-        :meth:`_rrt_connect`)."""
-        right, left = self._arm_postures(start, first)
-        nodes = [start, first] + [np.concatenate([r, lf]) for r in right for lf in left]
-        nodes = [x for k, x in enumerate(nodes) if k < 2 or not any(np.array_equal(x, y) for y in nodes[:2])]
-        X = np.array(nodes)
-        n = len(X)
-        cost = self._leg_time(X[:, None], X[None]) + 0.05  # a stop costs a little more than its move
-        np.fill_diagonal(cost, np.inf)
-        # via-points themselves within the margin are no use
-        for k in range(2, n):
-            if self.paths.collides(X[k]):
-                cost[k, :] = cost[:, k] = np.inf
-        legs.charge(n - 2)
-        known = np.zeros((n, n), dtype=bool)
-        stop = legs.left - max_points
-        while legs.left > stop:
-            path = _shortest_path(cost, 0, 1)
-            if path is None:
-                return None
-            for a, b in zip(path[:-1], path[1:]):
-                if known[a, b]:
-                    continue
-                free = legs.free(X[a], X[b])
-                if free is None:  # out of budget
-                    return None
-                known[a, b] = known[b, a] = True
-                if not free:
-                    cost[a, b] = cost[b, a] = np.inf
-                    break
-            else:
-                return [X[k] for k in path]
-        return None
-
-    #: rad (largest joint): the RRT-connect step, and the spread of its samples about the key postures
-    _RRT_STEP = 0.4
-    _RRT_SPREAD = 0.6
-
-    def _rrt_connect(self, start, first, legs: "_Legs") -> list[np.ndarray] | None:
-        """A collision-free chain of straight legs start -> first found by RRT-connect in joint
-        space (two trees, each step at most ``_RRT_STEP`` rad, samples about the
-        :meth:`_arm_postures` of each arm, seeded by ``blend_seed``), shortened by dropping
-        via-points whose neighbours see each other; None when ``legs`` runs out first."""
-        rng = np.random.default_rng(self.config.blend_seed)
-        arms = self._arm_postures(start, first)
-        n = self.n_joints // 2
-        trees = [([start], [-1]), ([first], [-1])]
-
-        def sample():
-            x = np.concatenate([
-                (lambda c, d, s: c + s * (d - c))(cands[rng.integers(len(cands))], cands[rng.integers(len(cands))],
-                                                  rng.random())
-                for cands in arms])
-            x = x + rng.normal(scale=self._RRT_SPREAD, size=2 * n)
-            return np.clip(x, self.lower, self.upper)
-
-        def extend(tree, x):
-            """Grow ``tree`` toward ``x`` by steps until it reaches it or a leg collides: the
-            index of the last node added, whether it is ``x``, or None when out of budget."""
-            pts, par = tree
-            P = np.array(pts)
-            i = int(np.abs(P - x).max(axis=1).argmin())
-            last = None
-            while True:
-                d = x - pts[i]
-                dist = np.abs(d).max()
-                y = x if dist <= self._RRT_STEP else pts[i] + d * (self._RRT_STEP / dist)
-                free = legs.free(pts[i], y)
-                if free is None:
-                    return None
-                if not free:
-                    return last, False
-                pts.append(y)
-                par.append(i)
-                i = last = len(pts) - 1
-                if y is x:
-                    return last, True
-
-        while not legs.spent:
-            x = sample()
-            if self.paths.collides(x):
-                legs.charge(1)
-                continue
-            a, b = trees
-            got = extend(a, x)
-            if got is None:
-                return None
-            k, _ = got
-            if k is None:
-                trees.reverse()
-                continue
-            got = extend(b, a[0][k])
-            if got is None:
-                return None
-            j, reached = got
-            if reached:
-                chain_a, chain_b = _chain(a, k), _chain(b, j)
-                path = chain_a[::-1] + chain_b[1:]
-                if a[0][0] is not start:
-                    path = path[::-1]
-                return self._shortcut(path, legs)
-            trees.reverse()
-        return None
-
     def _shortcut(self, path: list[np.ndarray], legs: "_Legs") -> list[np.ndarray]:
         """``path`` with via-points dropped where a later point is reachable by a free leg
         (greedy, farthest first, within the remaining budget)."""
         out, i = [path[0]], 0
         while i < len(path) - 1:
             for j in range(len(path) - 1, i, -1):
-                if j == i + 1 or legs.free(path[i], path[j]):
+                if j == i + 1 or legs.first_hit(path[i], path[j]) is None:
                     break
             out.append(path[j])
             i = j
         return out
 
-    def _out_of_contact(self, start, first, legs: "_Legs", max_points: int) -> np.ndarray | None:
-        """The nearest point (largest joint change) outside the collision margin on the
-        straight lines from ``start`` toward the blend's candidate postures
-        (:meth:`_arm_postures`, moving both arms or one) and along seeded random directions,
-        reached by a leg whose points after ``start`` are contact-free (margin 0); None when
-        none is found within 1 rad, or within ``max_points`` checked points."""
-        col, full_q, res = self.paths.collision, self.ik.full_q, self.config.path_resolution
-        rng = np.random.default_rng(self.config.blend_seed)
-        right, left = self._arm_postures(start, first)
-        n = self.n_joints // 2
-        targets = [np.concatenate([r, lf]) for r in right for lf in left]
-        targets += [np.concatenate([r, start[n:]]) for r in right] + [np.concatenate([start[:n], lf]) for lf in left]
-        dirs = [t - start for t in targets if np.abs(t - start).max() > 1e-9]
-        dirs += list(rng.normal(size=(32, 2 * n)))
-        best, best_d = None, 1.0 + 1e-9
-        stop = legs.left - max_points
-        for d in dirs:
-            if legs.left <= stop:
-                break
-            d = d / np.abs(d).max()  # unit step in the largest joint
-            k = 1
-            while k * res < best_d:
-                x = np.clip(start + (k * res) * d, self.lower, self.upper)
-                legs.charge(1)
-                if col.in_collision(full_q(x), margin=0.0):
-                    break
-                if not col.in_collision(full_q(x)):
-                    # the leg between the checked points, at the fine resolution, contact-free
-                    fine = [start + s * (x - start) for s in np.linspace(0, 1, 4 * k + 1)[1:]]
-                    legs.charge(len(fine))
-                    if not any(col.in_collision(full_q(p), margin=0.0) for p in fine):
-                        best, best_d = x, k * res
-                    break
-                k += 1
-        return best
+
+def _between(cands: list[np.ndarray], rng) -> np.ndarray:
+    """A random point on the segment between two random ``cands``."""
+    c, d = cands[rng.integers(len(cands))], cands[rng.integers(len(cands))]
+    return c + rng.random() * (d - c)
 
 
-def _shortest_path(cost: np.ndarray, src: int, dst: int) -> list[int] | None:
-    """Node indices of the cheapest path src -> dst in the dense graph ``cost`` (n, n)
-    (np.inf: no edge), Dijkstra; None when there is none."""
-    n = len(cost)
-    dist = np.full(n, np.inf)
-    prev = np.full(n, -1)
-    done = np.zeros(n, dtype=bool)
-    dist[src] = 0.0
-    while True:
-        u = int(np.where(done, np.inf, dist).argmin())
-        if done[u] or not np.isfinite(dist[u]):
-            return None
-        if u == dst:
-            break
-        done[u] = True
-        alt = dist[u] + cost[u]
-        better = (alt < dist) & ~done
-        dist[better] = alt[better]
-        prev[better] = u
-    path = [dst]
-    while path[-1] != src:
-        path.append(int(prev[path[-1]]))
-    return path[::-1]
-
-
-def _chain(tree, k: int) -> list[np.ndarray]:
-    """The points of an RRT ``tree`` (points, parent indices) from node ``k`` back to its root."""
-    pts, par = tree
-    out = []
-    while k >= 0:
-        out.append(pts[k])
-        k = par[k]
+def _collinear_merged(path: list[np.ndarray]) -> list[np.ndarray]:
+    """``path`` without the via-points that lie on the straight leg between their neighbours (a tree grows
+    toward a sample in several legs): the merged leg is the union of free legs, free as they are."""
+    out = [path[0]]
+    for k in range(1, len(path) - 1):
+        a, x, b = out[-1], path[k], path[k + 1]
+        if np.array_equal(x, a) or np.array_equal(x, b):
+            continue
+        d = b - a
+        s = float(np.dot(x - a, d) / np.dot(d, d)) if np.dot(d, d) > 0 else -1.0
+        if not (0.0 < s < 1.0 and np.abs(a + s * d - x).max() <= 1e-9):
+            out.append(x)
+    out.append(path[-1])
     return out
 
 
-class _Legs:
-    """Straight-leg checks (:meth:`~baxter_sim.pathcheck.PathChecker.first_hit`) for one blend: each
-    leg checked once, and a budget of path points shared by the searches."""
+class _Tree:
+    """One RRT tree: points and parent indices (-1 at the root)."""
 
-    def __init__(self, paths: PathChecker, budget_points: int):
-        self.paths, self.left = paths, int(budget_points)
+    def __init__(self, root: np.ndarray):
+        self.points, self.parents = [root], [-1]
+
+    def connect(self, x: np.ndarray, legs: "_Legs", step: float) -> int | None:
+        """Grow from the nearest point (largest joint) toward ``x`` by legs of at most ``step`` rad until
+        it reaches ``x`` (then the last point added *is* ``x``) or a leg collides: the index of the last
+        point added, None when none was (or the budget is spent)."""
+        i = int(np.abs(np.array(self.points) - x).max(axis=1).argmin())
+        if np.abs(self.points[i] - x).max() == 0.0:
+            self.points.append(x)  # the same point: it joins the tree as x itself, reached
+            self.parents.append(i)
+            return len(self.points) - 1
+        last = None
+        while True:
+            d = x - self.points[i]
+            dist = np.abs(d).max()
+            y = x if dist <= step else self.points[i] + d * (step / dist)
+            if legs.first_hit(self.points[i], y) is not None:
+                return last
+            self.points.append(y)
+            self.parents.append(i)
+            i = last = len(self.points) - 1
+            if y is x:
+                return last
+
+    def chain(self, k: int) -> list[np.ndarray]:
+        """The points from node ``k`` back to the root."""
+        out = []
+        while k >= 0:
+            out.append(self.points[k])
+            k = self.parents[k]
+        return out
+
+
+class _Legs:
+    """Straight-leg checks (:meth:`~baxter_sim.pathcheck.PathChecker.first_hit`) for one blend: each leg
+    checked once, within a budget of collision checks. Where ``start`` is within the collision margin, a
+    leg from it is checked for contact only (margin 0) and must end outside the margin. Legs run from the
+    start side (a reached posture) to the posture to reach."""
+
+    def __init__(self, paths: PathChecker, budget: int, start: np.ndarray):
+        self.paths, self.left = paths, int(budget)
         self._known: dict[tuple[bytes, bytes], bool] = {}
+        self._start = start.tobytes() if paths.collides(start) else None
+        self.charge(1)
 
     @property
     def spent(self) -> bool:
         return self.left <= 0
 
-    def charge(self, points: int) -> None:
-        self.left -= points
+    def charge(self, checks: int) -> None:
+        self.left -= checks
 
-    def free(self, a: np.ndarray, b: np.ndarray) -> bool | None:
-        """Whether the straight leg a -> b is collision-free; None when the budget is spent."""
+    def first_hit(self, a: np.ndarray, b: np.ndarray) -> float | None:
+        """:meth:`~baxter_sim.pathcheck.PathChecker.first_hit` of the straight leg a -> b (1.0 too when the
+        budget is spent, or for a leg out of a start within the margin that ends within it)."""
         key = (a.tobytes(), b.tobytes())
         if key not in self._known:
             if self.spent:
-                return None
+                return 1.0
             before = self.paths.points_checked
-            self._known[key] = self._known[key[::-1]] = self.paths.first_hit(a, b) is None
-            self.left -= self.paths.points_checked - before
+            if key[0] == self._start:
+                self.charge(1)
+                hit = 1.0 if self.paths.collides(b) else self.paths.first_hit(a, b, margin=0.0)
+            else:
+                hit = self.paths.first_hit(a, b)
+            self._known[key] = hit
+            self.charge(self.paths.points_checked - before)
         return self._known[key]
-
-    def route_free(self, pts) -> bool:
-        """Whether every leg of ``pts`` is free (the first three routes: not charged to the budget)."""
-        for a, b in zip(pts[:-1], pts[1:]):
-            key = (a.tobytes(), b.tobytes())
-            if key not in self._known:
-                self._known[key] = self._known[key[::-1]] = self.paths.first_hit(a, b) is None
-            if not self._known[key]:
-                return False
-        return True

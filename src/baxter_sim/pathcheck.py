@@ -125,19 +125,20 @@ class PathChecker:
         return self.collision.in_collision(self.to_q(q), margin=self.margin if margin is None else margin)
 
     def first_hit(self, a: np.ndarray, b: np.ndarray, a_near: bool | None = None,
-                  b_near: bool | None = None) -> float | None:
+                  b_near: bool | None = None, margin: float | None = None) -> float | None:
         """The fraction s in (0, 1] of the first colliding point of the straight path a -> b
         (points at most :attr:`resolution` rad apart, ``a`` itself excluded, ``b``
         included), or None when none collides (see :meth:`scan`)."""
-        return self.scan(a, b, a_near, b_near)[0]
+        return self.scan(a, b, a_near, b_near, margin)[0]
 
     def scan(self, a: np.ndarray, b: np.ndarray, a_near: bool | None = None,
-             b_near: bool | None = None) -> tuple[float | None, bool, bool]:
+             b_near: bool | None = None, margin: float | None = None) -> tuple[float | None, bool, bool]:
         """(:meth:`first_hit`, whether a checked point came within :attr:`near_margin`, whether
         ``b`` is within it (False after a hit)).
 
         ``a_near``, ``b_near``: whether ``a`` and ``b`` are within :attr:`near_margin`, where the
-        caller knows it (None: checked here).
+        caller knows it (None: checked here). ``margin`` (m, at most :attr:`near_margin`): what counts
+        as a collision, default :attr:`margin`.
 
         Where the path runs close to the body (a point, ``a`` included, within
         :attr:`near_margin`), the interval on either side of it is also checked at
@@ -145,6 +146,7 @@ class PathChecker:
         along the body from one repaired frame to the next touched it between two checked
         points (3 of 2,337 clips)."""
         col, full_q, near_margin = self.collision, self.to_q, self.near_margin
+        margin = self.margin if margin is None else margin
         n = max(1, int(np.ceil(np.abs(b - a).max() / self.resolution)))
         sub = self.NEAR_SUBDIVISIONS
         if a_near is None:
@@ -164,7 +166,7 @@ class PathChecker:
                 for j in range(1, sub + 1 if near else sub):
                     s = (i - 1 + j / sub) / n
                     self.points_checked += 1
-                    if col.in_collision(full_q(a + s * (b - a)), margin=self.margin):
+                    if col.in_collision(full_q(a + s * (b - a)), margin=margin):
                         return s, True, False
             prev_near = near
         return None, any_near, near

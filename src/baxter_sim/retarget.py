@@ -253,7 +253,7 @@ class Retargeter:
                       cfg.velocity_cost / (self._urdf_velocity * DEFAULT_VELOCITY_SAFETY * cfg.frame_dt) ** 2)
         self.frames = FrameRepair(self.ik, self.paths, cfg, self.rest_posture, smooth)
         elbows = [self.joint_names.index("right_e1"), self.joint_names.index("left_e1")]
-        self.blend = BlendPlanner(self.ik, self.paths, cfg, self.rest_posture, self.lower, self.upper, elbows)
+        self.blend = BlendPlanner(self.paths, cfg.blend_search_points, self.rest_posture, self.lower, self.upper, elbows)
         self.set_limits(cfg.velocity_safety, cfg.acceleration_limit)
         if self.config.time_scaling not in TIME_SCALINGS:
             raise ValueError(f"time_scaling must be one of {TIME_SCALINGS}, got {self.config.time_scaling!r}")

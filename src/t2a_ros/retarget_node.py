@@ -46,13 +46,11 @@ _DETOUR = ": the straight path from the start collides)"
 #: the "retargeted" status message's note on how the trajectory leaves the robot's state
 BLEND_NOTES = {
     BlendRoute.NONE: " (no joint state yet: starts at the first frame)",
+    BlendRoute.AT_FIRST_FRAME: " (the robot stands at the first frame: no blend)",
     BlendRoute.DIRECT: "",
-    BlendRoute.VIA_REST: f" (blend {BlendRoute.VIA_REST.value}{_DETOUR}",
-    BlendRoute.ELBOWS_BENT_VIA_REST: f" (blend {BlendRoute.ELBOWS_BENT_VIA_REST.value}{_DETOUR}",
-    BlendRoute.VIA_ARM_POSTURES: f" (blend {BlendRoute.VIA_ARM_POSTURES.value}{_DETOUR}",
-    BlendRoute.SEARCHED: f" (blend {BlendRoute.SEARCHED.value}{_DETOUR}",
-    BlendRoute.OUT_OF_CONTACT_FIRST: " (blend out of contact first: the start was within the collision margin)",
-    BlendRoute.IN_COLLISION: " (WARNING: the blend from the current pose passes within the collision margin)",
+    BlendRoute.PLANNED: f" (blend {BlendRoute.PLANNED.value}{_DETOUR}",
+    BlendRoute.IN_COLLISION: " (WARNING: no free blend from the current pose was found: the straight path passes "
+                             "within the collision margin)",
 }
 
 
