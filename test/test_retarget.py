@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from baxter_sim.ik import BoneIK
-from baxter_sim.retarget import BlendRoute, RetargetConfig, Retargeter, human_bones
+from baxter_sim.retarget import BlendRoute, RepairConfig, RetargetConfig, Retargeter, human_bones
 from baxter_sim.robot import ARM_JOINTS
 from baxter_sim.timescale import hermite_sample, segment_peaks
 from t2a_model.pose import joints_to_pose
@@ -214,14 +214,14 @@ CURVE_CONTACT_CLIPS = {"per-frame": (86, 173, 437), "smoothed": (1900,)}
 
 @pytest.mark.parametrize("paths", list(CURVE_CONTACT_CLIPS))
 def test_timed_curve_is_contact_free_where_it_leaves_the_straight_path(rt, real_data, paths):
-    from baxter_sim.retarget import RetargetConfig, Retargeter
+    from baxter_sim.retarget import RepairConfig, RetargetConfig, Retargeter
     from baxter_sim.timescale import hermite_sample
     from t2a_model.data import load_dataset
 
     clips = load_dataset(real_data).clips
     # the smoothed paths as they were found, repaired by moving back only (keeping clear re-solves clip 1900)
     config = RetargetConfig.per_frame if paths == "per-frame" else (
-        lambda **kw: RetargetConfig(clear_bends=(), repair_one_arm=False, stuck_step=0.0, **kw))
+        lambda **kw: RetargetConfig(repair=RepairConfig(clear_bends=(), repair_one_arm=False, stuck_step=0.0), **kw))
     unchecked = Retargeter(robot=rt.robot, config=config(curve_deviation_check=1e9))
     checked = Retargeter(robot=rt.robot, config=config())
 
@@ -682,7 +682,7 @@ def test_a_clip_that_froze_now_moves(rt, real_data):
 
     clip = next(c for c in load_dataset(real_data).clips if c.clip_id == "0003")
     bones = human_bones(clip.action)
-    old = Retargeter(rt.robot, RetargetConfig(clear_bends=(), repair_one_arm=False, stuck_step=0.0))
+    old = Retargeter(rt.robot, RetargetConfig(repair=RepairConfig(clear_bends=(), repair_one_arm=False, stuck_step=0.0)))
     q_old, rep_old, _ = old.solve_frames(clip.action)
     q_new, rep_new, _ = rt.solve_frames(clip.action)
     assert np.ptp(q_old, axis=0).max() < 0.1 and len(rep_old) == len(q_old)  # frozen before
@@ -706,7 +706,7 @@ def test_a_wedged_arm_steps_out_and_acts_the_clip_out(rt, real_data):
     from t2a_model.data import load_dataset
 
     clip = next(c for c in load_dataset(real_data).clips if c.clip_id == "1822")
-    stuck = Retargeter(rt.robot, RetargetConfig(stuck_step=0.0)).retarget_with_info(clip.action)
+    stuck = Retargeter(rt.robot, RetargetConfig(repair=RepairConfig(stuck_step=0.0))).retarget_with_info(clip.action)
     res = rt.retarget_with_info(clip.action)
 
     def swing(q):  # deg, per arm and bone: how far the robot's link directions turn over the clip
@@ -752,7 +752,7 @@ def test_a_run_of_bent_frames_keeps_the_persons_swing(rt, real_data):
     from t2a_model.data import load_dataset
 
     clip = next(c for c in load_dataset(real_data).clips if c.clip_id == "2167")
-    flat = Retargeter(rt.robot, RetargetConfig(clear_hold=0.0)).retarget_with_info(clip.action)
+    flat = Retargeter(rt.robot, RetargetConfig(repair=RepairConfig(clear_hold=0.0))).retarget_with_info(clip.action)
     res = rt.retarget_with_info(clip.action)
 
     def swing(d):  # deg, (arm, bone): how far unit directions (T, 2, 2, 3) turn over the clip
@@ -771,7 +771,7 @@ def test_a_run_of_bent_frames_keeps_the_persons_swing(rt, real_data):
     assert not any(rt.collision.in_collision(rt.ik.full_q(q)) for q in res.trajectory.positions)
     assert_within_limits(rt, res.trajectory)
     with pytest.raises(ValueError, match="clear_hold"):
-        Retargeter(rt.robot, RetargetConfig(clear_hold=1.5))
+        Retargeter(rt.robot, RetargetConfig(repair=RepairConfig(clear_hold=1.5)))
 
 
 def test_a_second_repair_leaves_no_one_frame_spike(rt, real_data):
@@ -784,7 +784,7 @@ def test_a_second_repair_leaves_no_one_frame_spike(rt, real_data):
 
     clip = next(c for c in load_dataset(real_data).clips if c.clip_id == "1830")
     w0 = rt.joint_names.index("left_w0")
-    spiky = Retargeter(rt.robot, RetargetConfig(hint_distance=np.inf)).retarget_with_info(clip.action).trajectory
+    spiky = Retargeter(rt.robot, RetargetConfig(repair=RepairConfig(hint_distance=np.inf))).retarget_with_info(clip.action).trajectory
     res = rt.retarget_with_info(clip.action).trajectory
     assert np.abs(np.diff(spiky.positions[:, w0])).max() > 1.5
     assert np.abs(np.diff(res.positions[:, w0])).max() < 0.5

@@ -14,8 +14,8 @@ from .pathcheck import PathChecker, bisect
 
 
 class BendClear:
-    """Bent-bone re-solves of frames in contact (``config``: the :class:`~baxter_sim.retarget.RetargetConfig`
-    fields ``clear_*`` and ``repair_margin``)."""
+    """Bent-bone re-solves of frames in contact (``config``: the
+    :class:`~baxter_sim.frames.RepairConfig` fields ``clear_*`` and ``repair_margin``)."""
 
     def __init__(self, ik: BoneIK, paths: PathChecker, config):
         self.ik, self.paths, self.config = ik, paths, config

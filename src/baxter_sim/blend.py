@@ -40,7 +40,7 @@ class BlendRoute(Enum):
 
 
 class BlendPlanner:
-    """Start blends of the retargeter (``paths`` None: no collision check, the direct path).
+    """Start blends of the retargeter.
 
     ``budget``: collision checks one blend may make; ``rest_posture`` (14,) rad, collision-free;
     ``lower``, ``upper`` (14,) rad: the joint limits; ``elbows``: the indices of the e1 joints.
@@ -53,7 +53,7 @@ class BlendPlanner:
     UNIFORM_EVERY = 4  #: one in this many random postures is uniform within the joint limits
     SEED = 0  #: of the random postures
 
-    def __init__(self, paths: PathChecker | None, budget: int, rest_posture: np.ndarray, lower: np.ndarray,
+    def __init__(self, paths: PathChecker, budget: int, rest_posture: np.ndarray, lower: np.ndarray,
                  upper: np.ndarray, elbows: list[int]):
         self.paths, self.budget = paths, int(budget)
         self.rest_posture, self.lower, self.upper, self._elbows = rest_posture, lower, upper, elbows
@@ -68,13 +68,11 @@ class BlendPlanner:
         where the start is the first frame."""
         if np.abs(first - start).max() <= AT_FIRST_FRAME:
             return np.zeros(1), start[None].copy(), np.zeros((1, len(start))), BlendRoute.AT_FIRST_FRAME
-        points, route = [start, first], BlendRoute.DIRECT
-        if self.paths is not None:
-            found = self.route(start, first)
-            if found is None:
-                route = BlendRoute.IN_COLLISION
-            else:
-                points, route = found, (BlendRoute.DIRECT if len(found) == 2 else BlendRoute.PLANNED)
+        points = self.route(start, first)
+        if points is None:
+            points, route = [start, first], BlendRoute.IN_COLLISION
+        else:
+            route = BlendRoute.DIRECT if len(points) == 2 else BlendRoute.PLANNED
         T, Q, V = [np.zeros(1)], [points[0][None]], [np.zeros((1, len(start)))]
         for a, b in zip(points[:-1], points[1:]):
             t, q, v = rest_to_rest(a, b, self.max_velocity, self.max_acceleration, sample_dt=0.1)

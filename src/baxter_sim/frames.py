@@ -10,29 +10,67 @@ by construction, so a repair cannot fail. Units: rad, m.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
 
 from .bends import BendClear
 from .ik import BoneIK
+from .collision import DEFAULT_MARGIN
 from .pathcheck import PathChecker, bisect
+
+
+@dataclass
+class RepairConfig:
+    """The frame repair's settings (:class:`FrameRepair`, :class:`~baxter_sim.bends.BendClear`), units in each comment."""
+
+    repair_margin: float = 2 * DEFAULT_MARGIN  #: m, clearance a repaired frame gets
+    repair_bisections: int = 5  #: steps of the line search that moves a frame back along its path
+    #: fractions (of a unit bone): a frame that would collide is first re-solved with the colliding arm's
+    #: bones bent away from the body by these (elbow out, hand out or in front: see
+    #: :meth:`baxter_sim.bends.BendClear.keep_clear`); the collision-free candidate closest to the person's
+    #: bones is taken over moving the frame back toward the last safe one. () turns it off: colliding
+    #: frames are only moved back
+    clear_bends: tuple[float, ...] = (0.4, 1.0)
+    clear_iters: int = 8  #: IK iterations of each such candidate (warm-started at the colliding solution)
+    clear_candidates: int = 18  #: the best-ranked bends tried per frame (bounds the work of a frame that none clears)
+    #: a frame no bend keeps clear: one arm may go on to it while only the other moves back (False:
+    #: both arms move back together)
+    repair_one_arm: bool = True
+    #: rad: a repair that moves no joint by this much while the frame is farther than twice that
+    #: is stuck: the frame steps toward the rest posture instead, by at most retreat_step (0: never)
+    stuck_step: float = 0.02
+    retreat_step: float = 0.2  #: rad, largest joint
+    resmooth: bool = True  #: smooth a repaired path once more and repair what that brought into contact
+    #: rad: the second repair takes the first's frame as a hint only where it is this close (every joint) to
+    #: the frame it would replace: the second smoothing can move an arm far along motions that move no bone
+    #: (wrist roll w0, s0 against e0), and a hint from before it left a one-frame spike (data_1830: left w0
+    #: 2.0 -> 0.15 -> 2.3 rad, executed 16.2 s instead of 12.9 s)
+    hint_distance: float = 0.5
+    clear_shrink: float = 0.5  #: fraction: the previous frame's bend times this is tried first, then that bend
+    #: bisection steps toward a smaller bend, below the coarse bend that keeps clear (3 against 2: cosine
+    #: p10 0.949 -> 0.951 on generated actions, 0.967 -> 0.969 on every 10th clip, +0.3 ms a generated action)
+    clear_refine: int = 3
+    #: fraction: every frame of a run kept clear by the same bend gets at least this fraction of the run's
+    #: largest bend (:meth:`baxter_sim.bends.BendClear.held_bends`; 0: each frame its own smallest bend)
+    clear_hold: float = 0.75
 
 
 class FrameRepair:
     """Per-frame IK, whole-clip smoothing and collision repair of a clip's frames.
 
-    ``config``: the :class:`~baxter_sim.retarget.RetargetConfig`; ``paths``: the retargeter's
-    :class:`~baxter_sim.pathcheck.PathChecker` (None: no collision check); ``rest_posture`` (14,) rad,
+    ``config``: a :class:`RepairConfig`; ``paths``: the retargeter's
+    :class:`~baxter_sim.pathcheck.PathChecker`; ``rest_posture`` (14,) rad,
     collision-free; ``smooth_weights``: (acceleration, velocity) weights of
     :meth:`~baxter_sim.ik.BoneIK.smooth_path`, None for no smoothing.
     """
 
-    def __init__(self, ik: BoneIK, paths: PathChecker | None, config, rest_posture: np.ndarray,
+    def __init__(self, ik: BoneIK, paths: PathChecker, config: RepairConfig, rest_posture: np.ndarray,
                  smooth_weights: tuple[np.ndarray, np.ndarray] | None):
         self.ik, self.paths, self.config = ik, paths, config
         self.rest_posture, self.smooth_weights = rest_posture, smooth_weights
-        self.bends = BendClear(ik, paths, config) if paths is not None else None
+        self.bends = BendClear(ik, paths, config)
 
     def solve(self, bones: np.ndarray):
         """(joint angles (T, 14) rad, one collision-checked IK solution per frame of ``bones``
@@ -76,8 +114,6 @@ class FrameRepair:
         repair margin (the frames the first pass repaired)."""
         out = frames.copy()
         near = np.zeros(max(len(frames) - 1, 0), dtype=bool)
-        if self.paths is None:
-            return out, [], [], near
         safe = self.rest_posture
         safe_near = None  # whether safe is within repair_margin, where known
         repaired, pairs, last_bend = [], set(), []

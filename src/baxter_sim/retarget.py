@@ -27,19 +27,19 @@ what was done, a :class:`RetargetResult`) turns (T, 24) Text2Action pose vectors
    straight joint-space path to it from the previous frame (checked at points
    ``path_resolution`` apart), brings an arm within the margin of the other arm or the
    body is first re-solved with the bones of the arms in contact bent away from the body
-   (outward, forward, or both, by ``clear_bends`` fractions: elbow out, hand in front),
+   (outward, forward, or both, by ``RepairConfig.clear_bends`` fractions: elbow out, hand in front),
    taking the collision-free candidate that follows the person's bones best
    (:meth:`baxter_sim.bends.BendClear.keep_clear`). In a run of frames kept clear by the same bend, every frame
    gets at least ``clear_hold`` of the run's largest bend, so that the arm's motion within
    the run is shifted clear of the body instead of flattened against it
    (:meth:`baxter_sim.bends.BendClear.held_bends`); the repaired path is then smoothed once more and checked
    again. Only when none keeps clear is it moved back along that path toward the previous
-   frame, as little as needed (bisection, before the path's first colliding point). A start blend
-   whose straight path collides goes through the rest posture instead (bending the
-   elbows first if that path collides too), else arm by arm through a few postures of each
-   arm, else through via-points found by a small seeded search (:class:`baxter_sim.blend.BlendPlanner`);
-   a start within the margin first moves out of it. The previous frame is collision-free by construction,
-   so a repair cannot fail: every frame of the result is collision-free.
+   frame, as little as needed (bisection, before the path's first colliding point)
+   (:mod:`baxter_sim.frames`, settings :class:`RepairConfig`). The previous frame is collision-free
+   by construction, so a repair cannot fail: every frame of the result is collision-free. The start
+   blend is planned by :class:`~baxter_sim.blend.BlendPlanner` (RRT-connect, the straight path and
+   the usual detours as its first samples), its legs checked in the same way
+   (:class:`~baxter_sim.pathcheck.PathChecker`).
 4. **Time scaling** (:mod:`baxter_sim.timescale`): the nominal timing is 10 frames/s;
    segments are stretched (never below the nominal frame time) until no joint exceeds
    its URDF velocity limit times ``velocity_safety`` nor ``acceleration_limit``
@@ -60,15 +60,15 @@ from t2a_model.pose import MAX_FRAMES, POSE_DIM, normalize_pose
 
 from .blend import BlendPlanner, BlendRoute
 from .collision import DEFAULT_MARGIN, SelfCollision
-from .frames import FrameRepair
+from .frames import FrameRepair, RepairConfig
 from .ik import BoneIK, IKConfig
 from .pathcheck import PathChecker
 from .robot import ARM_JOINTS, Baxter, load_baxter
 from .timescale import DEFAULT_ACCELERATION, scale_segments
 from .trajectory import Trajectory
 
-__all__ = ["ACCELERATION_LIMIT_RANGE", "BlendRoute", "DEFAULT_VELOCITY_SAFETY", "NOMINAL_FRAME_DT", "RetargetConfig",
-           "RetargetResult", "Retargeter", "TIME_SCALINGS", "VELOCITY_SAFETY_RANGE", "check_limits", "human_bones",
+__all__ = ["ACCELERATION_LIMIT_RANGE", "BlendRoute", "DEFAULT_VELOCITY_SAFETY", "NOMINAL_FRAME_DT", "RepairConfig",
+           "RetargetConfig", "RetargetResult", "Retargeter", "TIME_SCALINGS", "VELOCITY_SAFETY_RANGE", "check_limits", "human_bones",
            "validate_poses"]
 
 NOMINAL_FRAME_DT = 0.1  #: s, the paper's 10 frames per second
@@ -103,8 +103,10 @@ DEFAULT_VELOCITY_SAFETY = 0.9
 
 @dataclass
 class RetargetConfig:
+    """The retargeter's settings (units in each comment); the frame repair's own are :class:`RepairConfig`."""
+
     frame_dt: float = NOMINAL_FRAME_DT  #: s between pose frames at nominal speed
-    velocity_safety: float = DEFAULT_VELOCITY_SAFETY  #: fraction of the URDF velocity limit used
+    velocity_safety: float = DEFAULT_VELOCITY_SAFETY  #: fraction (0.05 to 1) of each joint's URDF velocity limit used
     #: rad/s^2, one value or one per arm joint. Source: Rethink publishes no joint
     #: acceleration limit for Baxter (the SDK wiki's Hardware Specifications give ranges,
     #: speeds and peak torques; the URDF has none); the only Rethink file with one,
@@ -117,68 +119,37 @@ class RetargetConfig:
     #: velocity limits; measured worst case 4.8 rad/s^2 (3,000 random configurations), and
     #: 7.7 rad/s^2 at rest.
     acceleration_limit: float | Sequence[float] = DEFAULT_ACCELERATION
-    collision_margin: float = DEFAULT_MARGIN  #: m, what counts as a collision
-    repair_margin: float = 2 * DEFAULT_MARGIN  #: m, clearance a repaired frame gets
-    repair_bisections: int = 5  #: steps of the collision repair line search
-    #: rad: the straight joint-space path between consecutive frames, and the blend from a
-    #: start, are checked at points at most this far apart (largest joint change)
+    collision_margin: float = DEFAULT_MARGIN  #: m: objects closer than this count as colliding
+    #: rad: the straight joint-space path between consecutive frames, and the blend's legs, are
+    #: checked at points at most this far apart (largest joint change)
     path_resolution: float = 0.05
     #: rad: a segment whose timed (Hermite) curve leaves the straight path by more than this
-    #: is checked at 3 points; if one collides, the robot comes to rest at both its knots,
+    #: is checked along the curve; if it collides, the robot comes to rest at both its knots,
     #: which makes the segment the straight path (checked when the frames were)
     curve_deviation_check: float = 0.01
-    check_collisions: bool = True
-    #: the blend's search when the direct and rest-posture routes collide (issue 11): at most
-    #: this many path points (collision tests, ~25 us each on this CPU) are checked, a count
-    #: rather than a clock so that the route is the same on any machine; ``blend_seed`` seeds
-    #: the sampling
-    blend_search_points: int = 1500
-    blend_seed: int = 0
-    #: a frame that would collide is first re-solved with the colliding arm's bones bent away from
-    #: the body by these fractions (elbow out, hand out or in front: see :meth:`baxter_sim.bends.BendClear.keep_clear`);
-    #: the collision-free candidate closest to the person's bones is taken over moving the frame back
-    #: toward the last safe one. () turns it off: colliding frames are only moved back
-    clear_bends: tuple[float, ...] = (0.4, 1.0)
-    clear_iters: int = 8  #: IK iterations of each such candidate (warm-started at the colliding solution)
-    clear_candidates: int = 18  #: the best-ranked bends tried per frame (bounds the work of a frame that none clears)
-    #: a frame no bend keeps clear: one arm may go on to it while only the other moves back (False:
-    #: both arms move back together, as before this release)
-    repair_one_arm: bool = True
-    #: a repair that moves no joint by this much (rad) while the frame is farther than twice that
-    #: is stuck: the frame steps toward the rest posture instead, by at most retreat_step rad (0: never)
-    stuck_step: float = 0.02
-    retreat_step: float = 0.2
-    resmooth: bool = True  #: smooth a repaired path once more and repair what that brought into contact
-    #: rad: the second repair takes the first's frame as a hint only where it is this close (every joint) to
-    #: the frame it would replace: the second smoothing can move an arm far along motions that move no bone
-    #: (wrist roll w0, s0 against e0), and a hint from before it left a one-frame spike (data_1830: left w0
-    #: 2.0 -> 0.15 -> 2.3 rad, executed 16.2 s instead of 12.9 s)
-    hint_distance: float = 0.5
-    clear_shrink: float = 0.5  #: the previous frame's bend times this is tried first, then that bend
-    #: bisection steps toward a smaller bend, below the coarse bend that keeps clear (3 against 2: cosine
-    #: p10 0.949 -> 0.951 on generated actions, 0.967 -> 0.969 on every 10th clip, +0.3 ms a generated action)
-    clear_refine: int = 3
-    #: every frame of a run kept clear by the same bend gets at least this fraction of the run's largest
-    #: bend (:meth:`baxter_sim.bends.BendClear.held_bends`; 0: each frame its own smallest bend, as before this release)
-    clear_hold: float = 0.75
+    #: collision checks (~20 us each on a 2-core EPYC) the start blend's planner may make
+    #: (:class:`~baxter_sim.blend.BlendPlanner`): a count rather than a clock, so that the route is the
+    #: same on any machine
+    blend_checks: int = 1500
     #: m^2: the tempo terms of the whole-clip smoothing of the IK solutions
     #: (:meth:`~baxter_sim.ik.BoneIK.smooth_path`): a joint changing by its acceleration limit
     #: x frame_dt^2 between frames (second difference), or by its velocity limit x frame_dt
     #: (first difference), costs as much as this squared bone-endpoint error. 0 and 0: no
     #: smoothing, the per-frame IK alone (the retargeter before issue 11)
     acceleration_cost: float = 3e-4
-    velocity_cost: float = 3e-4
+    velocity_cost: float = 3e-4  #: m^2, see ``acceleration_cost``
     #: "rebalanced" (stretch and shrink segments toward their limit, never below frame_dt),
     #: "segments" (stretch only; the retargeter before issue 11) or "uniform" (one factor):
     #: see :func:`~baxter_sim.timescale.scale_segments`
     time_scaling: str = "rebalanced"
-    ik: IKConfig = field(default_factory=IKConfig)
+    ik: IKConfig = field(default_factory=IKConfig)  #: the per-frame IK (:mod:`baxter_sim.ik`)
+    repair: RepairConfig = field(default_factory=RepairConfig)  #: the collision repair (:mod:`baxter_sim.frames`)
 
     @classmethod
     def per_frame(cls, **kw) -> "RetargetConfig":
         """The retargeter before issue 11: per-frame IK only, repairs by moving back only, stretch-only time scaling."""
-        return cls(**{"acceleration_cost": 0.0, "velocity_cost": 0.0, "time_scaling": "segments", "clear_bends": (),
-                      "repair_one_arm": False, "stuck_step": 0.0, **kw})
+        return cls(**{"acceleration_cost": 0.0, "velocity_cost": 0.0, "time_scaling": "segments",
+                      "repair": RepairConfig(clear_bends=(), repair_one_arm=False, stuck_step=0.0), **kw})
 
 
 TIME_SCALINGS = ("rebalanced", "segments", "uniform")  #: the values of ``RetargetConfig.time_scaling``
@@ -234,40 +205,40 @@ class Retargeter:
     joint_names: tuple[str, ...] = ARM_JOINTS
 
     def __init__(self, robot: Baxter | None = None, config: RetargetConfig | None = None):
-        self.config = config or RetargetConfig()
-        self.robot = robot or load_baxter(with_collision=self.config.check_collisions)
-        self.ik = BoneIK(self.robot, self.config.ik)
-        cfg = self.config
-        self.collision = SelfCollision(self.robot, cfg.collision_margin) if cfg.check_collisions else None
+        self.config = cfg = config or RetargetConfig()
+        rep = cfg.repair
+        if cfg.time_scaling not in TIME_SCALINGS:
+            raise ValueError(f"time_scaling must be one of {TIME_SCALINGS}, got {cfg.time_scaling!r}")
+        if not (cfg.acceleration_cost >= 0 and cfg.velocity_cost >= 0):
+            raise ValueError("acceleration_cost and velocity_cost must be >= 0 (m^2)")
+        if not rep.hint_distance >= 0.0:
+            raise ValueError(f"hint_distance must be >= 0 rad, got {rep.hint_distance}")
+        if not 0.0 <= rep.clear_hold <= 1.0:
+            raise ValueError(f"clear_hold must be from 0 to 1, got {rep.clear_hold}")
+        if rep.repair_margin < cfg.collision_margin:
+            raise ValueError(f"repair_margin ({rep.repair_margin} m) must not be below "
+                             f"collision_margin ({cfg.collision_margin} m)")
+        self.robot = robot or load_baxter(with_collision=True)
+        self.ik = BoneIK(self.robot, cfg.ik)
+        self.collision = SelfCollision(self.robot, cfg.collision_margin)
         #: the checker of frames, of the paths between them and of the blend's legs
-        self.paths = (PathChecker(self.collision, self.ik.full_q, cfg.path_resolution, cfg.collision_margin,
-                                  near_margin=cfg.repair_margin) if self.collision is not None else None)
+        self.paths = PathChecker(self.collision, self.ik.full_q, cfg.path_resolution, cfg.collision_margin,
+                                 near_margin=rep.repair_margin)
         lim = self.robot.limits.subset(self.joint_names)
         self.lower, self.upper = lim.lower, lim.upper  #: rad
         self._urdf_velocity = lim.velocity
         self.rest_posture = self.ik.posture.copy()  #: the IK seed for a first frame (rad)
+        if self.paths.collides(self.rest_posture):
+            raise RuntimeError("the IK rest posture is in self-collision; the repair has no safe fallback")
         smooth = None
         if cfg.acceleration_cost > 0 or cfg.velocity_cost > 0:
             # by the default limits, not the ones in use: those scale time only
             smooth = (np.full(len(self.joint_names), cfg.acceleration_cost / (DEFAULT_ACCELERATION * cfg.frame_dt**2) ** 2),
                       cfg.velocity_cost / (self._urdf_velocity * DEFAULT_VELOCITY_SAFETY * cfg.frame_dt) ** 2)
-        self.frames = FrameRepair(self.ik, self.paths, cfg, self.rest_posture, smooth)
+        self.frames = FrameRepair(self.ik, self.paths, rep, self.rest_posture, smooth)
         elbows = [self.joint_names.index("right_e1"), self.joint_names.index("left_e1")]
-        self.blend = BlendPlanner(self.paths, cfg.blend_search_points, self.rest_posture, self.lower, self.upper, elbows)
+        self.blend = BlendPlanner(self.paths, cfg.blend_checks, self.rest_posture, self.lower, self.upper, elbows)
         self.set_limits(cfg.velocity_safety, cfg.acceleration_limit)
-        if self.config.time_scaling not in TIME_SCALINGS:
-            raise ValueError(f"time_scaling must be one of {TIME_SCALINGS}, got {self.config.time_scaling!r}")
-        if not (self.config.acceleration_cost >= 0 and self.config.velocity_cost >= 0):
-            raise ValueError("acceleration_cost and velocity_cost must be >= 0 (m^2)")
-        if not self.config.hint_distance >= 0.0:
-            raise ValueError(f"hint_distance must be >= 0 rad, got {self.config.hint_distance}")
-        if not 0.0 <= self.config.clear_hold <= 1.0:
-            raise ValueError(f"clear_hold must be from 0 to 1, got {self.config.clear_hold}")
-        if self.config.repair_margin < self.config.collision_margin:
-            raise ValueError(f"repair_margin ({self.config.repair_margin} m) must not be below "
-                             f"collision_margin ({self.config.collision_margin} m)")
-        if self.collision is not None and self.collision.in_collision(self.ik.full_q(self.rest_posture)):
-            raise RuntimeError("the IK rest posture is in self-collision; the repair has no safe fallback")
 
     def set_limits(self, velocity_safety: float, acceleration_limit) -> None:
         """Change the time-scaling limits (also between requests); ValueError, and no change, when out of range."""
@@ -324,8 +295,7 @@ class Retargeter:
                                           method=cfg.time_scaling)
         stops = np.zeros(len(q), dtype=bool)
         for _ in range(4):  # new stops change the neighbouring segments' curves: check again
-            hit = (self.paths.curve_hits(q, v, h, cfg.curve_deviation_check, near, stops) if self.paths is not None
-                   else np.zeros(len(h), dtype=bool))
+            hit = self.paths.curve_hits(q, v, h, cfg.curve_deviation_check, near, stops)
             if not hit.any():
                 break
             stops[:-1] |= hit
