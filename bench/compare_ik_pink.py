@@ -307,9 +307,7 @@ class PinkRetargeter:
 
 def smooth(rt: Retargeter, q: np.ndarray) -> np.ndarray:
     """The retargeter's whole-clip smoothing (BoneIK.smooth_path, its tempo weights) of a path, no repair."""
-    cfg = rt.config
-    wa = cfg.acceleration_cost / (rt.max_acceleration * cfg.frame_dt ** 2) ** 2
-    wv = cfg.velocity_cost / (rt.max_velocity * cfg.frame_dt) ** 2
+    wa, wv = rt.frames.smooth_weights
     return rt.ik.smooth_path(q, wa, wv)
 
 

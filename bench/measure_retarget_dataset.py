@@ -45,7 +45,7 @@ import time
 import numpy as np
 
 from baxter_sim.collision import SelfCollision
-from baxter_sim.retarget import TIME_SCALINGS, RetargetConfig, Retargeter, human_bones
+from baxter_sim.retarget import TIME_SCALINGS, BlendRoute, RetargetConfig, Retargeter, human_bones
 from baxter_sim.robot import load_baxter
 from baxter_sim.timescale import hermite_sample, scale_segments, segment_peaks
 
@@ -80,6 +80,7 @@ class Tally:
         self.path_contact_samples = self.path_contact_traj = self.path_samples = self.blend_contact = 0
         self.routes: dict[str, int] = {}
         self.cos, self.cos_frame, self.slow, self.ms, self.speed = [], [], [], [], []
+        self.blend_s = []  #: s, the blends' durations
         self.blend_ms = []  #: time of the retargeting with a start minus without: the blend's
         self.prev_end = None
         self.frozen = 0  #: actions where a person's bone swings > 30 deg while the robot's link swings < 10 deg
@@ -126,6 +127,7 @@ class Tally:
             self.blend_ms.append((time.perf_counter() - t0) * 1e3 - self.ms[-1])
             tb, off = tbi.trajectory, tbi.frame_offset
             self.routes[tbi.blend_route.value] = self.routes.get(tbi.blend_route.value, 0) + 1
+            self.blend_s.append(tbi.blend_duration)
             _, qb, _, _ = hermite_sample(tb.times[: off + 1], tb.positions[: off + 1], tb.velocities[: off + 1], per_segment=10)
             self.blend_contact += any(col.in_collision(rt.ik.full_q(x), margin=0.0) for x in qb)
         self.prev_end = q[-1]
@@ -144,6 +146,8 @@ class Tally:
             "path_samples_in_contact": int(self.path_contact_samples), "path_samples": int(self.path_samples),
             "trajectories_with_path_contact": int(self.path_contact_traj),
             "blend_routes": dict(self.routes), "blends_with_contact": int(self.blend_contact),
+            "blend_s_p50": float(np.median(self.blend_s)) if self.blend_s else 0.0,
+            "blend_s_p90": float(np.percentile(self.blend_s, 90)) if self.blend_s else 0.0,
             "blend_extra_ms_p50": float(np.median(self.blend_ms)) if self.blend_ms else 0.0,
             "blend_extra_ms_p95": float(np.percentile(self.blend_ms, 95)) if self.blend_ms else 0.0,
             "frozen_actions": int(self.frozen),
@@ -166,10 +170,11 @@ def rows(f: dict) -> list[tuple[str, str]]:
         ("frames brought to rest (curve check)", str(f["frames_brought_to_rest"])),
         ("executed path: samples in contact (trajs)", f"{f['path_samples_in_contact']} ({f['trajectories_with_path_contact']})"),
         ("blends from previous end: with contact", str(f["blends_with_contact"])),
-        ("blends: in collision (no free route)", str(f["blend_routes"].get("direct, in collision", 0))),
-        ("blends: via rest / arm by arm / searched",
-         " / ".join(str(sum(n for r, n in f["blend_routes"].items() if r.startswith(k)))
-                    for k in ("via rest", "via arm-by-arm", "via searched"))),
+        ("blends: in collision (no free route)", str(f["blend_routes"].get(BlendRoute.IN_COLLISION.value, 0))),
+        ("blends: direct / planned / at the first frame",
+         " / ".join(str(f["blend_routes"].get(r.value, 0))
+                    for r in (BlendRoute.DIRECT, BlendRoute.PLANNED, BlendRoute.AT_FIRST_FRAME))),
+        ("blend duration p50 / p90 (s)", f"{f['blend_s_p50']:.2f} / {f['blend_s_p90']:.2f}"),
         ("blend extra ms p50 / p95", f"{f['blend_extra_ms_p50']:.1f} / {f['blend_extra_ms_p95']:.1f}"),
         ("bone swings > 30 deg, link < 10 deg (actions)", str(f["frozen_actions"])),
         ("cosine mean / p10", f"{f['cosine_mean']:.4f} / {f['cosine_p10']:.4f}"),

@@ -90,8 +90,12 @@ class BlendPlanner:
         for x in self._samples(start, first):
             if legs.spent:
                 return None
+            if x is not first:  # a sample within the margin is no via-point (the trees grow toward free ones)
+                legs.charge(1)
+                if self.paths.collides(x):
+                    continue
             a, b = trees
-            ka = a.connect(x, legs, self.STEP)
+            ka = a.connect(x, legs, np.inf if x is first else self.STEP)  # the straight path: one leg
             if ka is None:  # blocked at once: the other tree's turn
                 trees.reverse()
                 continue
