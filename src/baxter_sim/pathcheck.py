@@ -39,6 +39,16 @@ def bisect(ok: Callable[[float], bool], good: float, bad: float, steps: int) -> 
     return good
 
 
+def curve_steps(q: np.ndarray, v: np.ndarray | None, h: np.ndarray, resolution: float) -> np.ndarray:
+    """(K-1,) float: into how many equal steps of time to cut each segment of the curve through knots
+    ``q`` (K, J) with Hermite velocities ``v`` (None: straight lines) and durations ``h`` (K-1,) s so that
+    no joint moves more than ``resolution`` rad in a step (bounded by the segment's exact peak speed), at
+    least 1. The one spacing rule of the checked points of a timed path."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        travel = (np.abs(np.diff(q, axis=0)) if v is None else segment_peaks(q, v, h)[0] * h[:, None]).max(axis=1)
+    return np.maximum(1, np.ceil(travel / resolution))
+
+
 class PathChecker:
     """Self-collision of configurations and paths.
 
@@ -84,9 +94,7 @@ class PathChecker:
         and points between, at most :attr:`resolution` rad apart; knot 0 excluded. Raises
         :class:`TrajectoryError` for more than :data:`MAX_PATH_POINTS` points."""
         h = np.diff(t)
-        with np.errstate(over="ignore", invalid="ignore"):
-            travel = (np.abs(np.diff(q, axis=0)) if v is None else segment_peaks(q, v, h)[0] * h[:, None]).max(axis=1)
-        n = np.maximum(1, np.ceil(travel / self.resolution))
+        n = curve_steps(q, v, h, self.resolution)
         if n.sum() > MAX_PATH_POINTS:
             raise TrajectoryError(f"the path is too long to check for self-collision: {n.sum():.0f} points "
                                   f"{self.resolution:g} rad apart; the limit is {MAX_PATH_POINTS}")
@@ -176,10 +184,10 @@ class PathChecker:
         """(N-1,) bool: segments whose Hermite curve leaves the straight path between its
         knots by more than ``deviation`` rad (measured at :attr:`CURVE_S`), or by a tenth of
         that where the straight path came near the body (``near`` (N-1,) bool), and collides
-        at one of the points checked along it, at most :attr:`resolution` rad apart (the
-        straight path's spacing; 3 points were too few once the tempo smoothing made the
-        curves rounder: a contact between s = 0.3 and 0.45 went unseen; and a curve 0.006 rad
-        off a path that slid along the body touched it). A segment between two ``stops`` is
+        at one of the points checked along it, at most :attr:`resolution` rad apart
+        (:func:`curve_steps`, at least 3 points between the knots; 3 at s = 1/4, 1/2, 3/4 alone were
+        too few once the tempo smoothing made the curves rounder: a contact between s = 0.3 and
+        0.45 went unseen; and a curve 0.006 rad off a path that slid along the body touched it). A segment between two ``stops`` is
         the straight path (checked with the frames) and is not checked."""
         if len(q) < 2:
             return np.zeros(max(len(q) - 1, 0), dtype=bool)
@@ -187,7 +195,7 @@ class PathChecker:
         curve = hermite_positions(q, v, h, self.CURVE_S)  # (3, N-1, J)
         dev = np.abs(curve - (q[None, :-1] + s * np.diff(q, axis=0)[None])).max(axis=(0, 2))
         hits = np.zeros(len(h), dtype=bool)
-        fine = np.linspace(0.0, 1.0, 9)
+        steps = curve_steps(q, v, h, self.resolution)
         limit = np.full(len(h), deviation)
         if near is not None:
             limit[near] *= 0.1
@@ -195,10 +203,7 @@ class PathChecker:
         if stops is not None:
             check &= ~(stops[:-1] & stops[1:])
         for k in np.flatnonzero(check):
-            seg = slice(k, k + 2)
-            pts = hermite_positions(q[seg], v[seg], h[k:k + 1], fine)[:, 0]  # (9, J)
-            length = np.abs(np.diff(pts, axis=0)).max(axis=1).sum()  # rad, largest joint, along the curve
-            m = max(4, int(np.ceil(length / self.resolution)))
-            pts = hermite_positions(q[seg], v[seg], h[k:k + 1], np.arange(1, m) / m)[:, 0]
+            seg, m = slice(k, k + 2), max(4, int(steps[k]))
+            pts = hermite_positions(q[seg], v[seg], h[k:k + 1], np.arange(1, m) / m)[:, 0]  # between the knots
             hits[k] = any(self.collides(x) for x in pts)
         return hits
