@@ -312,7 +312,7 @@ def smooth(rt: Retargeter, q: np.ndarray) -> np.ndarray:
 
 
 def boneik_raw(ik: BoneIK, poses: np.ndarray) -> np.ndarray:
-    """Per-frame BoneIK, warm-started, no smoothing or repair (FrameRepair.solve's first loop, baxter_sim.frames)."""
+    """Per-frame BoneIK, warm-started, no smoothing or repair (FrameSolver.solve's first loop, baxter_sim.frames)."""
     bones = human_bones(poses)
     q = np.empty((len(bones), len(ARM_JOINTS)))
     seed = None

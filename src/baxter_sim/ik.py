@@ -15,7 +15,7 @@ i.e. elbow and wrist position targets *relative to the robot's own shoulder*, wi
 human directions scaled to Baxter's upper-arm (0.371 m) and forearm (0.374 m) lengths.
 Each iteration computes the three points and their Jacobians (a point p moves with
 z_k x (p - o_k) on each joint k before it in the chain) from the joint placements of
-Pinocchio's model (:func:`_arm_kinematics`, compiled; equal to Pinocchio's
+Pinocchio's model (:func:`~baxter_sim.ik_kernels._arm_kinematics`, compiled; equal to Pinocchio's
 ``computeJointJacobians`` / ``getJointJacobian(..., LOCAL_WORLD_ALIGNED)`` to 1e-12, tested in
 ``test_retarget.py``). The step is damped least
 squares with a posture term and a smoothness term toward the warm start q_prev (the
@@ -32,6 +32,13 @@ position limits (minus a small inner margin, rad). Both
 arms are independent 7-DOF chains and are solved as two 7x7 systems per iteration.
 Wrist joints w1 and w2 do not move the three points, so the posture term holds them.
 
+Self-collision (with a ``collision`` checker given to :class:`BoneIK`): the sphere pairs of
+:mod:`baxter_sim.spheres` closer than ``IKConfig.clearance`` (m) add ``collision_weight (clearance - d)^2``
+to the cost, d the pair's distance with its gradient from the same compiled kinematics; while a pair
+is near, both arms are one 14 x 14 Gauss-Newton system (arm-arm pairs couple them)
+(:func:`~baxter_sim.ik_kernels._solve_clear`). The whole-clip smoothing carries the same term,
+linearised at its result and solved again (:func:`~baxter_sim.ik_kernels._path_terms`).
+
 Whole clip (:meth:`BoneIK.smooth_path`, issue 11): the per-frame solutions are then
 smoothed together, a cost on joint accelerations and velocities between frames against
 the bone change J^T J it causes, so that joint motion which moves no bone (near the
@@ -39,7 +46,7 @@ hanging-arm singularity s0 and e0 turn against each other; per-frame jitter) is 
 while the bones are still followed; it is zero-phase (the clip is known as a whole), so
 it does not lag as the warm-start term does. One banded linear solve per arm.
 
-Speed: the whole iteration loop runs in one function compiled with numba (:func:`_solve`;
+Speed: the whole iteration loop runs in one function compiled with numba (:func:`~baxter_sim.ik_kernels._solve`;
 its machine code is cached on disk after the first compile, ~3 s). Why not Pinocchio's
 kinematics inside it: Pinocchio's ``computeJointJacobians`` takes 0.8 us, but reading the
 six joint origins back into NumPy through its Python binding took 4.6 us an iteration;
@@ -53,171 +60,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 import pinocchio as pin
 from scipy.linalg import solveh_banded
 
+from .ik_kernels import _arm_kinematics, _path_terms, _solve, _solve_clear
 from .robot import ARMS, ARM_JOINTS, Baxter, arm_joint_names
+from .spheres import SphereModel
 
 #: A comfortable arm posture (rad) per arm, in s0 s1 e0 e1 w0 w1 w2 order: elbows bent,
 #: forearms forward. It is the first frame's seed and the posture term's target.
 #: Mirrored between arms (s0, e0, w0, w2 change sign).
 POSTURE_RIGHT = np.array([0.0, -0.4, 0.0, 1.2, 0.0, 0.6, 0.0])
 POSTURE_LEFT = POSTURE_RIGHT * np.array([-1, 1, -1, 1, -1, 1, -1])
-
-
-@numba.njit(cache=True)
-def _arm_kinematics(qa, MR, Mp, cur, J):
-    """Bone vectors and their Jacobians of both arms at arm joint angles ``qa`` (2, 7) rad.
-
-    ``MR`` (2, 6, 3, 3), ``Mp`` (2, 6, 3): Pinocchio's ``jointPlacements`` of s0, s1, e0, e1,
-    w0, w1 (each in its parent joint's frame; s0's parent is the world), every joint a
-    revolute about its own z axis (checked in :class:`BoneIK`), so that joint k's world
-    placement is its parent's times ``M_k`` times Rz(q_k), as Pinocchio computes it. Writes
-    ``cur`` (2, 6) = [e1 - s1, w1 - e1] (origins, m) and ``J`` (2, 6, 7): a point p moves
-    with z_k x (p - o_k) on each joint k before it in the chain (origin o_k, world axis z_k);
-    w2 (column 6) moves none of the three points.
-    """
-    R = np.empty((3, 3))
-    Rm = np.empty((3, 3))
-    o = np.empty((6, 3))
-    z = np.empty((6, 3))
-    Jp = np.empty((3, 3, 7))
-    for a in range(2):
-        for i in range(3):
-            for j in range(3):
-                R[i, j] = 1.0 if i == j else 0.0
-        px, py, pz = 0.0, 0.0, 0.0
-        for k in range(6):
-            M, t = MR[a, k], Mp[a, k]
-            npx = px + R[0, 0] * t[0] + R[0, 1] * t[1] + R[0, 2] * t[2]
-            npy = py + R[1, 0] * t[0] + R[1, 1] * t[1] + R[1, 2] * t[2]
-            npz = pz + R[2, 0] * t[0] + R[2, 1] * t[1] + R[2, 2] * t[2]
-            px, py, pz = npx, npy, npz
-            for i in range(3):
-                for j in range(3):
-                    Rm[i, j] = R[i, 0] * M[0, j] + R[i, 1] * M[1, j] + R[i, 2] * M[2, j]
-            c, s = np.cos(qa[a, k]), np.sin(qa[a, k])
-            for i in range(3):  # R = Rm Rz(q): columns x, y turn about z, which stays
-                R[i, 0] = c * Rm[i, 0] + s * Rm[i, 1]
-                R[i, 1] = -s * Rm[i, 0] + c * Rm[i, 1]
-                R[i, 2] = Rm[i, 2]
-                z[k, i] = Rm[i, 2]
-            o[k, 0], o[k, 1], o[k, 2] = px, py, pz
-        for i in range(3):  # the points s1, e1, w1: origins of chain joints 1, 3, 5
-            c = 2 * i + 1
-            for k in range(7):
-                if k <= c:
-                    dx, dy, dz = o[c, 0] - o[k, 0], o[c, 1] - o[k, 1], o[c, 2] - o[k, 2]
-                    Jp[i, 0, k] = z[k, 1] * dz - z[k, 2] * dy
-                    Jp[i, 1, k] = z[k, 2] * dx - z[k, 0] * dz
-                    Jp[i, 2, k] = z[k, 0] * dy - z[k, 1] * dx
-                else:
-                    Jp[i, 0, k] = 0.0
-                    Jp[i, 1, k] = 0.0
-                    Jp[i, 2, k] = 0.0
-        for x in range(3):
-            cur[a, x] = o[3, x] - o[1, x]
-            cur[a, 3 + x] = o[5, x] - o[3, x]
-            for k in range(7):
-                J[a, x, k] = Jp[1, x, k] - Jp[0, x, k]
-                J[a, 3 + x, k] = Jp[2, x, k] - Jp[1, x, k]
-
-
-@numba.njit(cache=True)
-def _solve_spd7(A, b, x):
-    """x = A^-1 b for a symmetric positive definite 7x7 A (Cholesky; A is overwritten by L)."""
-    for i in range(7):
-        for j in range(i + 1):
-            s = A[i, j]
-            for k in range(j):
-                s -= A[i, k] * A[j, k]
-            A[i, j] = np.sqrt(s) if i == j else s / A[j, j]
-    for i in range(7):  # L y = b
-        s = b[i]
-        for k in range(i):
-            s -= A[i, k] * x[k]
-        x[i] = s / A[i, i]
-    for i in range(6, -1, -1):  # L^T x = y
-        s = x[i]
-        for k in range(i + 1, 7):
-            s -= A[k, i] * x[k]
-        x[i] = s / A[i, i]
-
-
-@numba.njit(cache=True)
-def _dls_step(cur, J, targets, qa, pull, w, lam, lower, upper, max_step, freeze):
-    """One damped least-squares step of both arms (see the module docstring) from the bones
-    ``cur`` and Jacobians ``J`` at ``qa`` (2, 7), in place on ``qa``; returns the largest joint
-    change (rad)."""
-    dq = np.empty((2, 7))
-    JtJ = np.empty((7, 7))
-    A = np.empty((7, 7))
-    g = np.empty(7)
-    gf = np.empty(7)
-    free = np.empty(7)
-    d = np.empty(7)
-    for a in range(2):
-        for i in range(7):
-            s = pull[a, i] - w * qa[a, i]
-            for x in range(6):
-                s += J[a, x, i] * (targets[a, x] - cur[a, x])
-            g[i] = s
-            for j in range(i + 1):
-                s = 0.0
-                for x in range(6):
-                    s += J[a, x, i] * J[a, x, j]
-                JtJ[i, j] = s
-                JtJ[j, i] = s
-        for i in range(7):
-            for j in range(7):
-                A[i, j] = JtJ[i, j]
-            A[i, i] += lam
-        _solve_spd7(A, g, d)
-        # Active set: a joint at a limit that the step pushes further out is frozen
-        # (its row and column cleared, a large diagonal) and the step re-solved without
-        # it, so the other joints compensate.
-        nb = 0
-        for i in range(7):
-            if (qa[a, i] <= lower[a, i] + 1e-9 and d[i] < 0) or (qa[a, i] >= upper[a, i] - 1e-9 and d[i] > 0):
-                free[i] = 0.0
-                nb += 1
-            else:
-                free[i] = 1.0
-        if nb:
-            for i in range(7):
-                for j in range(7):
-                    A[i, j] = JtJ[i, j] * free[i] * free[j]
-                A[i, i] += lam + freeze * (1.0 - free[i])
-                gf[i] = g[i] * free[i]
-            _solve_spd7(A, gf, d)
-        for i in range(7):
-            dq[a, i] = d[i]
-    big = np.abs(dq).max()
-    if big > max_step:  # trust region: keeps the Gauss-Newton step in its valid range
-        dq *= max_step / big
-    step = 0.0
-    for a in range(2):
-        for k in range(7):
-            v = min(max(qa[a, k] + dq[a, k], lower[a, k]), upper[a, k])
-            step = max(step, abs(v - qa[a, k]))
-            qa[a, k] = v
-    return step
-
-
-@numba.njit(cache=True)
-def _solve(qa, MR, Mp, targets, pull, w, lam, lower, upper, max_step, freeze, step_tol, iters):
-    """Up to ``iters`` steps of :func:`_dls_step` on ``qa`` (2, 7), in place, until the largest
-    joint step is below ``step_tol``; returns the number of iterations."""
-    cur = np.empty((2, 6))
-    J = np.empty((2, 6, 7))
-    n = 0
-    for n in range(1, iters + 1):
-        _arm_kinematics(qa, MR, Mp, cur, J)
-        if _dls_step(cur, J, targets, qa, pull, w, lam, lower, upper, max_step, freeze) < step_tol:
-            break
-    return n
 
 
 @dataclass
@@ -230,12 +85,17 @@ class IKConfig:
     step_tol: float = 5e-3  #: stop when the largest joint step is below this (rad)
     limit_margin: float = 1e-3  #: stay this far inside the URDF position limits (rad)
     max_step: float = 0.25  #: largest joint change of one iteration (rad)
+    #: m: the collision term (with a ``collision`` checker given to :class:`BoneIK`) acts on sphere pairs
+    #: (:mod:`baxter_sim.spheres`) closer than this, pushing them out to it; it exceeds the checker's
+    #: margin (0.01 m), so that the mesh check passes the frames it shapes
+    clearance: float = 0.025
+    collision_weight: float = 10.0  #: of the collision term ((reach - d)^2, m^2), against the bone error (m^2)
 
 
 class BoneIK:
     """Solves both arms for upper-arm and forearm directions given in Baxter's base frame."""
 
-    def __init__(self, robot: Baxter, config: IKConfig | None = None):
+    def __init__(self, robot: Baxter, config: IKConfig | None = None, collision=None):
         self.robot = robot
         self.config = config or IKConfig()
         m = robot.model
@@ -271,10 +131,11 @@ class BoneIK:
             raise RuntimeError("arm joints are not contiguous in Pinocchio's configuration vector")
         # the compiled kinematics (:func:`_arm_kinematics`): each arm a serial chain s0 .. w1 of
         # revolute-z joints from the world, whose placements it takes from Pinocchio's model
-        self._MR, self._Mp = np.empty((2, 6, 3, 3)), np.empty((2, 6, 3))
+        # (all 7 joints: the bones need s0 .. w1, the collision spheres of baxter_sim.spheres w2 too)
+        self._MR, self._Mp = np.empty((2, 7, 3, 3)), np.empty((2, 7, 3))
         for a, side in enumerate(ARMS):
             parent = 0
-            for k, name in enumerate(arm_joint_names(side)[:6]):
+            for k, name in enumerate(arm_joint_names(side)):
                 jid = m.getJointId(name)
                 if m.parents[jid] != parent or m.joints[jid].shortname() != "JointModelRZ":
                     raise RuntimeError(f"{name}: the compiled arm kinematics needs a serial chain of revolute-z "
@@ -283,6 +144,12 @@ class BoneIK:
                 self._MR[a, k] = m.jointPlacements[jid].rotation
                 self._Mp[a, k] = m.jointPlacements[jid].translation
                 parent = jid
+        #: the sphere model of ``collision``'s pairs (a :class:`~baxter_sim.collision.SelfCollision`) for the
+        #: collision term, or None (no term)
+        self.spheres = SphereModel(collision, self._MR, self._Mp) if collision is not None else None
+        if self.spheres is not None:
+            P = len(self.spheres.kind)
+            self._near = (np.empty(P, dtype=np.int64), np.empty(P), np.empty((P, 14)), np.empty(2))
         self.iterations = 0  #: iterations used by the last :meth:`solve`
         # compile (first use on this machine, ~3 s) or load the cached machine code (~0.2 s) now,
         # not at the first request
@@ -307,14 +174,17 @@ class BoneIK:
         return out / np.linalg.norm(out, axis=-1, keepdims=True)
 
     # -- the solver -------------------------------------------------------------------
-    def solve(self, bones: np.ndarray, seed: np.ndarray | None = None, max_iters: int | None = None) -> np.ndarray:
+    def solve(self, bones: np.ndarray, seed: np.ndarray | None = None, max_iters: int | None = None,
+              max_step: float | None = None, clearance: float | None = None) -> np.ndarray:
         """Arm joint angles (14,) rad, ARM_JOINTS order, for target bone directions.
 
         ``bones`` is (2, 2, 3): [right, left] x [upper arm, forearm] unit directions in
         Baxter's base frame. ``seed`` (14,) is the warm start (the previous frame);
-        without one the solve starts from :data:`POSTURE_RIGHT`/``POSTURE_LEFT``.
+        without one the solve starts from :data:`POSTURE_RIGHT`/``POSTURE_LEFT``. ``max_iters``,
+        ``max_step`` (rad) and ``clearance`` (m) override the config's.
         """
         cfg = self.config
+        step = cfg.max_step if max_step is None else max_step
         if seed is None:
             qa = self.posture.copy()
             iters = cfg.first_frame_iters if max_iters is None else max_iters
@@ -332,8 +202,14 @@ class BoneIK:
         # posture and smoothness gradient: wp (posture - q) + ws (prev - q) = pull - (wp + ws) q
         pull = cfg.posture_weight * self.posture.reshape(2, 7) + ws * qa
         w = cfg.posture_weight + ws
-        self.iterations = _solve(qa, self._MR, self._Mp, targets, pull, w, lam, lower, upper, cfg.max_step, 1e6,
-                                 cfg.step_tol, iters)
+        if self.spheres is None:
+            self.iterations = _solve(qa, self._MR, self._Mp, targets, pull, w, lam, lower, upper, step, 1e6,
+                                     cfg.step_tol, iters)
+        else:
+            self.iterations = _solve_clear(qa, self._MR, self._Mp, targets, pull, w, lam, lower, upper, step,
+                                           1e6, cfg.step_tol, iters, *self.spheres.args(),
+                                           cfg.clearance if clearance is None else clearance,
+                                           cfg.collision_weight, *self._near)
         return qa.reshape(14)
 
     # -- the whole clip -----------------------------------------------------------------
@@ -344,7 +220,7 @@ class BoneIK:
         return cur, J
 
     def smooth_path(self, q: np.ndarray, acceleration_weight: np.ndarray, velocity_weight: np.ndarray,
-                    hold_weight: float = 1e-4) -> np.ndarray:
+                    hold_weight: float = 1e-4, collision_passes: int = 3) -> np.ndarray:
         """A zero-phase smoothing of per-frame IK solutions ``q`` (T, 14) rad that keeps the bones.
 
         Minimises, per arm, over the whole clip (frames x_k, 7 joints each)::
@@ -362,6 +238,10 @@ class BoneIK:
         motion does not lag as a per-frame (causal) cost on the change from the previous
         frame does. One banded solve per arm (7T unknowns, bandwidth 14, Cholesky:
         ``scipy.linalg.solveh_banded``); the result is clipped to the position limits.
+
+        With the collision term (a ``collision`` given to the constructor), the sphere pairs closer
+        than ``clearance`` at the result add the IK's collision cost, linearised there
+        (:func:`_path_terms`), and the clip is solved again, up to ``collision_passes`` times.
         """
         T = len(q)
         if T < 3:
@@ -377,6 +257,7 @@ class BoneIK:
         cols = (7 * np.arange(T)[:, None] + c[None]).ravel()
         rows = 14 - np.tile(c - r, T)
         out = np.empty_like(q)
+        bands, rhs = [], []
         for a in range(2):
             sl = slice(7 * a, 7 * a + 7)
             # upper banded storage: ab[14 + i - j, j] = H[i, j] for i <= j; unknowns frame-major
@@ -386,5 +267,24 @@ class BoneIK:
                                           + np.outer(L1[o], velocity_weight[sl])).ravel()
             ab[rows, cols] += M[:, a][:, r, c].ravel()
             g = np.einsum("kij,kj->ki", M[:, a], q[:, sl]).ravel()
+            bands.append(ab)
+            rhs.append(g)
             out[:, sl] = solveh_banded(ab, g, check_finite=False).reshape(T, 7)
-        return np.clip(out, self.lower, self.upper)
+        out = np.clip(out, self.lower, self.upper)
+        if self.spheres is None:
+            return out
+        # the collision term (see :func:`_path_terms`), linearised at the smoothed frames, then at the result
+        # of that, ... (its terms kept: the pairs a pass pushes apart stay apart in the next)
+        cfg = self.config
+        Mc, gc = np.zeros((T, 2, 7, 7)), np.zeros((T, 2, 7))
+        for _ in range(collision_passes):
+            if not _path_terms(out, self._MR, self._Mp, *self.spheres.args(), cfg.clearance, cfg.collision_weight,
+                               *self._near, Mc, gc):
+                break
+            for a in range(2):
+                sl = slice(7 * a, 7 * a + 7)
+                ab = bands[a].copy()
+                ab[rows, cols] += Mc[:, a][:, r, c].ravel()
+                out[:, sl] = solveh_banded(ab, rhs[a] + gc[:, a].ravel(), check_finite=False).reshape(T, 7)
+            out = np.clip(out, self.lower, self.upper)
+        return out

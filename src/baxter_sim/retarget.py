@@ -23,23 +23,18 @@ what was done, a :class:`RetargetResult`) turns (T, 24) Text2Action pose vectors
    hanging-arm singularity, the jitter of the per-frame solutions) goes first and the
    bones are still followed. ``acceleration_cost = velocity_cost = 0`` is the retargeter
    before issue 11 (with ``time_scaling="segments"``).
-3. **Self-collision** (:mod:`baxter_sim.collision`): a frame whose solution, or the
-   straight joint-space path to it from the previous frame (checked at points
-   ``path_resolution`` apart), brings an arm within the margin of the other arm or the
-   body is first re-solved with the bones of the arms in contact bent away from the body
-   (outward, forward, or both, by ``RepairConfig.clear_bends`` fractions: elbow out, hand in front),
-   taking the collision-free candidate that follows the person's bones best
-   (:meth:`baxter_sim.bends.BendClear.keep_clear`). In a run of frames kept clear by the same bend, every frame
-   gets at least ``clear_hold`` of the run's largest bend, so that the arm's motion within
-   the run is shifted clear of the body instead of flattened against it
-   (:meth:`baxter_sim.bends.BendClear.held_bends`); the repaired path is then smoothed once more and checked
-   again. Only when none keeps clear is it moved back along that path toward the previous
-   frame, as little as needed (bisection, before the path's first colliding point)
-   (:mod:`baxter_sim.frames`, settings :class:`RepairConfig`). The previous frame is collision-free
-   by construction, so a repair cannot fail: every frame of the result is collision-free. The start
-   blend is planned by :class:`~baxter_sim.blend.BlendPlanner` (RRT-connect, the straight path and
-   the usual detours as its first samples), its legs checked in the same way
-   (:class:`~baxter_sim.pathcheck.PathChecker`).
+3. **Self-collision** (:mod:`baxter_sim.frames`): the IK and the smoothing carry a
+   self-collision term (:mod:`baxter_sim.spheres`: the arms as spheres, the torso and pedestal as
+   distance fields; sphere pairs within ``IKConfig.clearance`` push apart), so an arm slides
+   along the body instead of entering it. coal's mesh check (:mod:`baxter_sim.collision`)
+   verifies every frame and the straight joint-space path to it from the previous frame
+   (checked at points ``path_resolution`` apart); a frame that fails is solved again from the
+   previous frame, else moved back along that path toward the previous frame, as little as
+   needed (bisection, before the path's first colliding point; settings :class:`RepairConfig`).
+   The previous frame is collision-free by construction, so this cannot fail: every frame of
+   the result is collision-free. The start blend is planned by
+   :class:`~baxter_sim.blend.BlendPlanner` (RRT-connect, the straight path and the usual detours
+   as its first samples), its legs checked in the same way (:class:`~baxter_sim.pathcheck.PathChecker`).
 4. **Time scaling** (:mod:`baxter_sim.timescale`): the nominal timing is 10 frames/s;
    segments are stretched (never below the nominal frame time) until no joint exceeds
    its URDF velocity limit times ``velocity_safety`` nor ``acceleration_limit``
@@ -60,7 +55,7 @@ from t2a_model.pose import MAX_FRAMES, POSE_DIM, normalize_pose
 
 from .blend import BlendPlanner, BlendRoute
 from .collision import DEFAULT_MARGIN, SelfCollision
-from .frames import FrameRepair, RepairConfig
+from .frames import FrameSolver, RepairConfig
 from .ik import BoneIK, IKConfig
 from .pathcheck import PathChecker
 from .robot import ARM_JOINTS, Baxter, load_baxter
@@ -143,13 +138,12 @@ class RetargetConfig:
     #: see :func:`~baxter_sim.timescale.scale_segments`
     time_scaling: str = "rebalanced"
     ik: IKConfig = field(default_factory=IKConfig)  #: the per-frame IK (:mod:`baxter_sim.ik`)
-    repair: RepairConfig = field(default_factory=RepairConfig)  #: the collision repair (:mod:`baxter_sim.frames`)
+    repair: RepairConfig = field(default_factory=RepairConfig)  #: the mesh check's fallback (:mod:`baxter_sim.frames`)
 
     @classmethod
     def per_frame(cls, **kw) -> "RetargetConfig":
-        """The retargeter before issue 11: per-frame IK only, repairs by moving back only, stretch-only time scaling."""
-        return cls(**{"acceleration_cost": 0.0, "velocity_cost": 0.0, "time_scaling": "segments",
-                      "repair": RepairConfig(clear_bends=(), repair_one_arm=False, stuck_step=0.0), **kw})
+        """The retargeter before issue 11: per-frame IK only (no whole-clip smoothing), stretch-only time scaling."""
+        return cls(**{"acceleration_cost": 0.0, "velocity_cost": 0.0, "time_scaling": "segments", **kw})
 
 
 TIME_SCALINGS = ("rebalanced", "segments", "uniform")  #: the values of ``RetargetConfig.time_scaling``
@@ -190,7 +184,7 @@ class RetargetResult:
     trajectory: Trajectory
     slowdown: float  #: duration / nominal duration of the pose frames (>= 1)
     uniform_factor: float  #: the time scaling's uniform stretch (baxter_sim.timescale)
-    repaired_frames: list[int]  #: pose frames moved back to clear a self-collision
+    repaired_frames: list[int]  #: pose frames that failed the mesh check after the smoothing (re-solved or moved back)
     collision_pairs: list[tuple[str, str]] = field(default_factory=list)  #: one pair per run of repaired frames
     rest_knots: list[int] = field(default_factory=list)  #: pose frames where the robot stops (``curve_deviation_check``)
     blend_route: BlendRoute = BlendRoute.NONE
@@ -211,16 +205,12 @@ class Retargeter:
             raise ValueError(f"time_scaling must be one of {TIME_SCALINGS}, got {cfg.time_scaling!r}")
         if not (cfg.acceleration_cost >= 0 and cfg.velocity_cost >= 0):
             raise ValueError("acceleration_cost and velocity_cost must be >= 0 (m^2)")
-        if not rep.hint_distance >= 0.0:
-            raise ValueError(f"hint_distance must be >= 0 rad, got {rep.hint_distance}")
-        if not 0.0 <= rep.clear_hold <= 1.0:
-            raise ValueError(f"clear_hold must be from 0 to 1, got {rep.clear_hold}")
         if rep.repair_margin < cfg.collision_margin:
             raise ValueError(f"repair_margin ({rep.repair_margin} m) must not be below "
                              f"collision_margin ({cfg.collision_margin} m)")
         self.robot = robot or load_baxter(with_collision=True)
-        self.ik = BoneIK(self.robot, cfg.ik)
         self.collision = SelfCollision(self.robot, cfg.collision_margin)
+        self.ik = BoneIK(self.robot, cfg.ik, self.collision)
         #: the checker of frames, of the paths between them and of the blend's legs
         self.paths = PathChecker(self.collision, self.ik.full_q, cfg.path_resolution, cfg.collision_margin,
                                  near_margin=rep.repair_margin)
@@ -229,13 +219,13 @@ class Retargeter:
         self._urdf_velocity = lim.velocity
         self.rest_posture = self.ik.posture.copy()  #: the IK seed for a first frame (rad)
         if self.paths.collides(self.rest_posture):
-            raise RuntimeError("the IK rest posture is in self-collision; the repair has no safe fallback")
+            raise RuntimeError("the IK rest posture is in self-collision; the move-back has no safe fallback")
         smooth = None
         if cfg.acceleration_cost > 0 or cfg.velocity_cost > 0:
             # by the default limits, not the ones in use: those scale time only
             smooth = (np.full(len(self.joint_names), cfg.acceleration_cost / (DEFAULT_ACCELERATION * cfg.frame_dt**2) ** 2),
                       cfg.velocity_cost / (self._urdf_velocity * DEFAULT_VELOCITY_SAFETY * cfg.frame_dt) ** 2)
-        self.frames = FrameRepair(self.ik, self.paths, rep, self.rest_posture, smooth)
+        self.frames = FrameSolver(self.ik, self.paths, rep, self.rest_posture, smooth)
         elbows = [self.joint_names.index("right_e1"), self.joint_names.index("left_e1")]
         self.blend = BlendPlanner(self.paths, cfg.blend_checks, self.rest_posture, self.lower, self.upper, elbows)
         self.set_limits(cfg.velocity_safety, cfg.acceleration_limit)

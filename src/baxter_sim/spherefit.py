@@ -1,0 +1,143 @@
+"""Fitting Baxter's collision geometry for :mod:`baxter_sim.spheres`: spheres covering the arms' cylinders
+and boxes (:func:`along_axis`), surface samples of any coal geometry, and signed distance fields of the torso
+and pedestal meshes (:func:`distance_field`). Units: m.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+ARM_BULGE = 0.015  #: m, how far a sphere fitted to an arm cylinder or box may reach outside it
+FIELD_SPACING = 0.01  #: m, the distance fields' grid spacing
+FIELD_SAMPLES = 0.003  #: m, spacing of the surface samples the fields measure distances to
+FIELD_PAD = 0.15  #: m, the fields reach this far outside a mesh (farther: clamped to it)
+#: m, bound on |field - mesh distance| (the samples' spacing, interpolation between grid points);
+#: measured at most 4.9 mm against coal (test_spheres.py)
+FIELD_ERROR = 0.006
+
+
+def _mesh_arrays(g) -> tuple[np.ndarray, np.ndarray]:
+    V = np.asarray(g.vertices(), dtype=float)
+    T = np.array([[t[0], t[1], t[2]] for t in (g.tri_indices(i) for i in range(g.num_tris))], dtype=np.int64)
+    return V, T
+
+
+def surface_samples(g, spacing: float, seed: int = 0) -> np.ndarray:
+    """Points (N, 3) m on the surface of coal geometry ``g`` (its own frame), about ``spacing`` apart."""
+    rng = np.random.default_rng(seed)
+    kind = type(g).__name__
+    if kind == "Sphere":
+        n = max(8, int(4 * np.pi * g.radius**2 / spacing**2))
+        d = rng.normal(size=(n, 3))
+        return g.radius * d / np.linalg.norm(d, axis=1, keepdims=True)
+    if kind == "Cylinder":
+        R, H = float(g.radius), float(g.halfLength)
+        na = max(8, int(np.ceil(2 * np.pi * R / spacing)))
+        nz = max(2, int(np.ceil(2 * H / spacing)) + 1)
+        a = np.linspace(0, 2 * np.pi, na, endpoint=False)
+        z = np.linspace(-H, H, nz)
+        A, Z = np.meshgrid(a, z)
+        side = np.stack([R * np.cos(A).ravel(), R * np.sin(A).ravel(), Z.ravel()], axis=1)
+        g1 = np.arange(-R, R + 1e-12, spacing)
+        X, Y = np.meshgrid(g1, g1)
+        disk = np.stack([X.ravel(), Y.ravel()], axis=1)
+        disk = disk[np.hypot(disk[:, 0], disk[:, 1]) <= R]
+        caps = [np.c_[disk, np.full(len(disk), s * H)] for s in (-1, 1)]
+        return np.concatenate([side, *caps])
+    if kind == "Box":
+        h = np.asarray(g.halfSide, dtype=float)
+        out = []
+        for ax in range(3):
+            u, v = [i for i in range(3) if i != ax]
+            gu = np.linspace(-h[u], h[u], max(2, int(np.ceil(2 * h[u] / spacing)) + 1))
+            gv = np.linspace(-h[v], h[v], max(2, int(np.ceil(2 * h[v] / spacing)) + 1))
+            U, W = np.meshgrid(gu, gv)
+            for s in (-1, 1):
+                p = np.zeros((U.size, 3))
+                p[:, u], p[:, v], p[:, ax] = U.ravel(), W.ravel(), s * h[ax]
+                out.append(p)
+        return np.concatenate(out)
+    V, T = _mesh_arrays(g)
+    a, b, c = V[T[:, 0]], V[T[:, 1]], V[T[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    n = int(np.ceil(area.sum() / spacing**2))
+    k = rng.choice(len(T), size=n, p=area / area.sum())
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)
+    pts = (1 - s)[:, None] * a[k] + (s * (1 - r2))[:, None] * b[k] + (s * r2)[:, None] * c[k]
+    return np.concatenate([V, pts])
+
+
+def along_axis(half: np.ndarray, bulge: float, radius: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Spheres covering a cylinder (``radius``, half lengths ``half`` = (0, 0, H)) or a box (half sides
+    ``half``) exactly: n equal spheres centred on the longest axis, each covering its 1/n slice (its
+    farthest corner), n the fewest that keeps a sphere within ``bulge`` of the slice's cross-section."""
+    half = np.asarray(half, dtype=float)
+    ax = int(np.argmax(half))
+    cross = radius if radius is not None else float(np.linalg.norm(np.delete(half, ax)))
+    slice_half = np.sqrt((cross + bulge) ** 2 - cross**2)
+    n = max(1, int(np.ceil(half[ax] / slice_half)))
+    h = half[ax] / n
+    centres = np.zeros((n, 3))
+    centres[:, ax] = -half[ax] + h * (2 * np.arange(n) + 1)
+    return centres, np.full(n, np.hypot(cross, h))
+
+
+def excess(S: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> float:
+    """m: how far the farthest point of ``S`` lies outside the union of the spheres (0 if covered)."""
+    d = np.full(len(S), np.inf)
+    for c, r in zip(centres, radii):
+        d = np.minimum(d, np.linalg.norm(S - c, axis=1) - r)
+    return float(max(0.0, d.max()))
+
+
+def _winding_number(p: np.ndarray, V: np.ndarray, T: np.ndarray) -> float:
+    """The generalised winding number of the triangles (V, T) at point ``p`` (3,): 1 inside a closed mesh, 0 outside."""
+    a, b, c = V[T[:, 0]] - p, V[T[:, 1]] - p, V[T[:, 2]] - p
+    la, lb, lc = (np.linalg.norm(x, axis=1) for x in (a, b, c))
+    num = np.einsum("ij,ij->i", a, np.cross(b, c))
+    den = la * lb * lc + np.einsum("ij,ij->i", a, b) * lc + np.einsum("ij,ij->i", a, c) * lb + np.einsum("ij,ij->i", b, c) * la
+    return float(2.0 * np.arctan2(num, den).sum() / (4 * np.pi))
+
+
+def distance_field(g, spacing: float = FIELD_SPACING) -> tuple[np.ndarray, float, np.ndarray]:
+    """(origin (3,) m, spacing m, values (nx, ny, nz) m): the signed distance to mesh ``g`` (its own
+    frame) on a grid, negative inside, clamped to +-``FIELD_PAD``. Cached on disk (it takes seconds),
+    keyed by the mesh and the parameters."""
+    V, T = _mesh_arrays(g)
+    key = hashlib.sha1(V.tobytes() + T.tobytes() + repr((spacing, FIELD_SAMPLES, FIELD_PAD)).encode()).hexdigest()[:16]
+    from t2a_model.data import default_cache_dir
+
+    path = default_cache_dir() / f"distance_field_{key}.npz"
+    if path.is_file():
+        with np.load(path) as f:
+            return f["origin"], float(f["spacing"]), f["values"]
+    S = surface_samples(g, FIELD_SAMPLES)
+    lo, hi = S.min(0) - FIELD_PAD, S.max(0) + FIELD_PAD
+    n = np.ceil((hi - lo) / spacing).astype(int) + 1
+    G = np.stack(np.meshgrid(*[lo[k] + spacing * np.arange(n[k]) for k in range(3)], indexing="ij"), -1)
+    u = np.minimum(cKDTree(S).query(G.reshape(-1, 3), distance_upper_bound=FIELD_PAD)[0], FIELD_PAD).reshape(n)
+    # inside: the regions (farther than a grid step from the surface) that the grid's border does not
+    # reach and whose generalised winding number (Jacobson et al. 2013; it tolerates the torso mesh's
+    # holes) is above 1/2 at their deepest cell; the others are cavities open to the outside
+    lab, nl = ndimage.label(u > spacing)
+    faces = [lab[0], lab[-1], lab[:, 0], lab[:, -1], lab[:, :, 0], lab[:, :, -1]]
+    border = set(np.unique(np.concatenate([f.ravel() for f in faces])).tolist())
+    inside = np.zeros(n, dtype=bool)
+    for k in range(1, nl + 1):
+        if k in border:
+            continue
+        cells = np.flatnonzero(lab.ravel() == k)
+        deepest = G.reshape(-1, 3)[cells[np.argmax(u.ravel()[cells])]]
+        if abs(_winding_number(deepest, V, T)) > 0.5:
+            inside.ravel()[cells] = True
+    values = np.where(inside, -u, u)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, origin=lo, spacing=spacing, values=values)
+    tmp.replace(path)
+    return lo, float(spacing), values

@@ -1,0 +1,339 @@
+"""Baxter's arms as spheres and its body as spheres and distance fields: self-collision distances
+and their gradients w.r.t. the joint angles, for a collision term inside the IK (as cuRobo does:
+the robot as spheres, collision as a cost in the IK and the trajectory optimisation, the exact
+geometry verifying at the end: :mod:`baxter_sim.collision`).
+
+The geometry (:class:`SphereModel`, built from the URDF's collision objects):
+
+* every arm object (cylinders and boxes, moved by an arm joint) is covered exactly by equal
+  spheres centred on its longest axis (:func:`~baxter_sim.spherefit.along_axis`), each sphere covering its slice of
+  the object, its radius at most ``ARM_BULGE`` above the object's cross-section;
+* the head and sonar objects are spheres already (static: head_pan is not commanded);
+* the torso and pedestal meshes (static) are signed distance fields on a grid
+  (:func:`~baxter_sim.spherefit.distance_field`: distances to dense surface samples, inside by flood fill from the
+  grid's border), trilinearly interpolated; fitting spheres to them instead took ~450 each for
+  a 2 cm bulge, where a field costs one lookup per arm sphere.
+
+Pairs are exactly :class:`~baxter_sim.collision.SelfCollision`'s object pairs, each expanded to
+its sphere pairs (arm sphere to arm sphere, to a body sphere, to a field). A pair's distance
+is ``|c_a - c_b| - r_a - r_b`` or ``phi(c_a) - r_a`` (m) minus the pair's ``offset``: the
+field's error bound :data:`FIELD_ERROR`, so that the distance is at most the mesh distance
+(``test_spheres.py`` holds this against coal on random and dataset configurations).
+
+Kinematics: the sphere centres and their Jacobians come from the same compiled kinematics as
+:class:`~baxter_sim.ik.BoneIK` (its joint placements; a point p on joint k moves with
+z_j x (p - o_j) on each joint j up to k), in :func:`_arm_frames` and :func:`_pair_gradients`.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+import pinocchio as pin
+
+from .robot import ARMS, arm_joint_names
+from .spherefit import ARM_BULGE, FIELD_ERROR, along_axis, distance_field
+
+@numba.njit(cache=True)
+def _arm_frames(qa, MR, Mp, o, z, R):
+    """World origins ``o`` (2, 7, 3), axes ``z`` (2, 7, 3) and rotations ``R`` (2, 7, 3, 3) of the 7
+    joints of both arms at ``qa`` (2, 7) rad, from Pinocchio's joint placements ``MR`` (2, 7, 3, 3),
+    ``Mp`` (2, 7, 3) (a serial chain of revolute-z joints from the world, as in
+    :func:`baxter_sim.ik_kernels._arm_kinematics`)."""
+    Rp = np.empty((3, 3))
+    Rm = np.empty((3, 3))
+    for a in range(2):
+        for i in range(3):
+            for j in range(3):
+                Rp[i, j] = 1.0 if i == j else 0.0
+        px, py, pz = 0.0, 0.0, 0.0
+        for k in range(7):
+            M, t = MR[a, k], Mp[a, k]
+            px, py, pz = (px + Rp[0, 0] * t[0] + Rp[0, 1] * t[1] + Rp[0, 2] * t[2],
+                          py + Rp[1, 0] * t[0] + Rp[1, 1] * t[1] + Rp[1, 2] * t[2],
+                          pz + Rp[2, 0] * t[0] + Rp[2, 1] * t[1] + Rp[2, 2] * t[2])
+            for i in range(3):
+                for j in range(3):
+                    Rm[i, j] = Rp[i, 0] * M[0, j] + Rp[i, 1] * M[1, j] + Rp[i, 2] * M[2, j]
+            c, s = np.cos(qa[a, k]), np.sin(qa[a, k])
+            for i in range(3):
+                Rp[i, 0] = c * Rm[i, 0] + s * Rm[i, 1]
+                Rp[i, 1] = -s * Rm[i, 0] + c * Rm[i, 1]
+                Rp[i, 2] = Rm[i, 2]
+                z[a, k, i] = Rm[i, 2]
+                for j in range(3):
+                    R[a, k, i, j] = Rp[i, j]
+            o[a, k, 0], o[a, k, 1], o[a, k, 2] = px, py, pz
+
+
+@numba.njit(cache=True, inline="always")
+def _field_value(c, ci, fRs, fts, origins, hs, shapes, vals, offs, f, grad):
+    """Trilinear value of distance field ``f`` (values ``vals[offs[f]:]``) at world point ``c[ci]``;
+    writes its world gradient ``grad`` (3,). The field's frame: world point = fR x + ft. Outside the
+    grid: the nearest cell's value (``FIELD_PAD``, the grid reaching that far beyond the mesh) plus the
+    largest distance beyond the grid along an axis, which is at most the distance to the mesh."""
+    h = hs[f]
+    p0, p1, p2 = c[ci, 0] - fts[f, 0], c[ci, 1] - fts[f, 1], c[ci, 2] - fts[f, 2]
+    out = 0.0
+    axis, sign = -1, 0.0  # the axis (and side) of the largest distance beyond the grid
+    clamped = np.zeros(3)
+    u0 = u1 = u2 = 0.0
+    for i in range(3):
+        u = (fRs[f, 0, i] * p0 + fRs[f, 1, i] * p1 + fRs[f, 2, i] * p2 - origins[f, i]) / h
+        top = shapes[f, i] - 1.0
+        if u < 0.0 or u > top:
+            beyond = -u * h if u < 0.0 else (u - top) * h
+            clamped[i] = 1.0
+            if beyond > out:
+                out, axis, sign = beyond, i, (-1.0 if u < 0.0 else 1.0)
+            u = 0.0 if u < 0.0 else top
+        if i == 0:
+            u0 = u
+        elif i == 1:
+            u1 = u
+        else:
+            u2 = u
+    i0, i1, i2 = min(int(u0), shapes[f, 0] - 2), min(int(u1), shapes[f, 1] - 2), min(int(u2), shapes[f, 2] - 2)
+    f0, f1, f2 = u0 - i0, u1 - i1, u2 - i2
+    nz = shapes[f, 2]
+    nyz = shapes[f, 1] * nz
+    b = offs[f] + i0 * nyz + i1 * nz + i2
+    c000, c001, c010, c011 = vals[b], vals[b + 1], vals[b + nz], vals[b + nz + 1]
+    c100, c101, c110, c111 = vals[b + nyz], vals[b + nyz + 1], vals[b + nyz + nz], vals[b + nyz + nz + 1]
+    c00, c01 = c000 + f2 * (c001 - c000), c010 + f2 * (c011 - c010)
+    c10, c11 = c100 + f2 * (c101 - c100), c110 + f2 * (c111 - c110)
+    c0, c1 = c00 + f1 * (c01 - c00), c10 + f1 * (c11 - c10)
+    v = c0 + f0 * (c1 - c0)
+    g0 = (c1 - c0) / h
+    g1 = ((1 - f0) * (c01 - c00) + f0 * (c11 - c10)) / h
+    d0 = (c001 - c000) + f1 * ((c011 - c010) - (c001 - c000))
+    d1 = (c101 - c100) + f1 * ((c111 - c110) - (c101 - c100))
+    g2 = (d0 + f0 * (d1 - d0)) / h
+    if axis >= 0:  # outside: the value grows with the largest distance beyond the grid only
+        g0, g1, g2 = g0 * (1.0 - clamped[0]), g1 * (1.0 - clamped[1]), g2 * (1.0 - clamped[2])
+        if axis == 0:
+            g0 = sign
+        elif axis == 1:
+            g1 = sign
+        else:
+            g2 = sign
+    for i in range(3):
+        grad[i] = fRs[f, i, 0] * g0 + fRs[f, i, 1] * g1 + fRs[f, i, 2] * g2
+    return v + out
+
+
+@numba.njit(cache=True)
+def _pair_gradients(qa, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape, foff, fvals,
+                    pairs, kind, offset, groups, bounds, limit, out_k, out_d, out_g, lower):
+    """Distances (m) and gradients (m/rad, w.r.t. the 14 arm joints) of the sphere pairs at ``qa``
+    (2, 7) rad whose distance is below ``limit``: their count n; ``out_k[:n]`` the pair indices,
+    ``out_d[:n]`` the distances, ``out_g[:n]`` (n, 14) the gradients.
+
+    Arm spheres: arm ``sa``, joint ``sj`` (0..6), centre ``sc`` (in that joint's frame), radius
+    ``sr``; body spheres: world centre ``bc``, radius ``br``; fields: rotation ``fR``, translation
+    ``ft``, grid origin ``forg``, spacing ``fh``, shape ``fshape``, values ``fvals[foff[f]:]``.
+    Pair p = (``pairs[p, 0]`` an arm sphere, ``pairs[p, 1]``) of ``kind[p]``: 0 another arm's sphere,
+    1 a body sphere, 2 a field; its distance less ``offset[p]``. Broad phase: the pairs of object
+    pair g are ``groups[g, 0]:groups[g, 1]``; where ``groups[g, 2]`` >= 0 it is skipped when the
+    bounding spheres of the arm spheres ``bounds[g, 0]``, ``bounds[g, 1]`` (sphere index ranges of the
+    two objects, the second a body sphere range for kind 1) are ``limit`` apart. ``lower[0]``: a lower
+    bound (m) on every pair's distance."""
+    o = np.empty((2, 7, 3))
+    z = np.empty((2, 7, 3))
+    R = np.empty((2, 7, 3, 3))
+    _arm_frames(qa, MR, Mp, o, z, R)
+    ns = len(sr)
+    c = np.empty((ns, 3))
+    for i in range(ns):
+        a, k = sa[i], sj[i]
+        for x in range(3):
+            c[i, x] = o[a, k, x] + R[a, k, x, 0] * sc[i, 0] + R[a, k, x, 1] * sc[i, 1] + R[a, k, x, 2] * sc[i, 2]
+    n = 0
+    nv = np.empty(3)
+    least = np.inf
+    # the arm objects' bounding spheres (bounds: arm, joint, centre in its frame, radius)
+    nb = len(bounds)
+    bw = np.empty((nb, 3))
+    for i in range(nb):
+        a, k = int(bounds[i, 0]), int(bounds[i, 1])
+        for x in range(3):
+            bw[i, x] = o[a, k, x] + R[a, k, x, 0] * bounds[i, 2] + R[a, k, x, 1] * bounds[i, 3] + R[a, k, x, 2] * bounds[i, 4]
+    for g in range(len(groups)):
+        mode, A, B = groups[g, 2], groups[g, 3], groups[g, 4]
+        if mode == 2:
+            gap = _field_value(bw, A, fR, ft, forg, fh, fshape, fvals, foff, B, nv) - bounds[A, 5] - FIELD_ERROR
+        else:
+            if mode == 0:
+                dx, dy, dz, rb = bw[A, 0] - bw[B, 0], bw[A, 1] - bw[B, 1], bw[A, 2] - bw[B, 2], bounds[B, 5]
+            else:
+                dx, dy, dz, rb = bw[A, 0] - bc[B, 0], bw[A, 1] - bc[B, 1], bw[A, 2] - bc[B, 2], br[B]
+            gap = np.sqrt(dx * dx + dy * dy + dz * dz) - bounds[A, 5] - rb
+        if gap >= limit:
+            least = min(least, gap)
+            continue
+        for p in range(groups[g, 0], groups[g, 1]):
+            i, j = pairs[p, 0], pairs[p, 1]
+            if kind[p] == 2:
+                d = _field_value(c, i, fR, ft, forg, fh, fshape, fvals, foff, j, nv) - sr[i] - offset[p]
+            else:
+                if kind[p] == 0:
+                    dx, dy, dz, rj = c[i, 0] - c[j, 0], c[i, 1] - c[j, 1], c[i, 2] - c[j, 2], sr[j]
+                else:
+                    dx, dy, dz, rj = c[i, 0] - bc[j, 0], c[i, 1] - bc[j, 1], c[i, 2] - bc[j, 2], br[j]
+                dist = np.sqrt(dx * dx + dy * dy + dz * dz)
+                d = dist - sr[i] - rj - offset[p]
+                if d < limit:
+                    if dist > 1e-12:
+                        nv[0], nv[1], nv[2] = dx / dist, dy / dist, dz / dist
+                    else:
+                        nv[0], nv[1], nv[2] = 0.0, 0.0, 0.0
+            least = min(least, d)
+            if d >= limit:
+                continue
+            out_k[n] = p
+            out_d[n] = d
+            for q in range(14):
+                out_g[n, q] = 0.0
+            # sphere s (arm a, joint k) moves with z_m x (c - o_m), m <= k: d(dist)/dq_m = n . (z_m x (c - o_m))
+            for side in range(2 if kind[p] == 0 else 1):
+                s = i if side == 0 else j
+                sgn = 1.0 if side == 0 else -1.0
+                a = sa[s]
+                for m in range(sj[s] + 1):
+                    rx, ry, rz = c[s, 0] - o[a, m, 0], c[s, 1] - o[a, m, 1], c[s, 2] - o[a, m, 2]
+                    vx = z[a, m, 1] * rz - z[a, m, 2] * ry
+                    vy = z[a, m, 2] * rx - z[a, m, 0] * rz
+                    vz = z[a, m, 0] * ry - z[a, m, 1] * rx
+                    out_g[n, 7 * a + m] += sgn * (nv[0] * vx + nv[1] * vy + nv[2] * vz)
+            n += 1
+    lower[0] = least
+    return n
+
+
+def _arm_of_joint(model, jid: int) -> tuple[int, int] | None:
+    """(arm index, chain index 0..6) of the arm joint that moves joint ``jid`` (itself or its nearest
+    arm ancestor), or None for the body."""
+    names = {n: (a, k) for a, side in enumerate(ARMS) for k, n in enumerate(arm_joint_names(side))}
+    while jid > 0:
+        if model.names[jid] in names:
+            return names[model.names[jid]]
+        jid = model.parents[jid]
+    return None
+
+
+class SphereModel:
+    """The spheres and fields of the objects of ``collision`` (a :class:`~baxter_sim.collision.SelfCollision`)
+    and its pairs, for the kinematics arrays ``MR``, ``Mp`` (2, 7, ...) of :class:`~baxter_sim.ik.BoneIK`."""
+
+    def __init__(self, collision, MR: np.ndarray, Mp: np.ndarray):
+        self.MR, self.Mp = np.ascontiguousarray(MR), np.ascontiguousarray(Mp)
+        m = collision.model
+        data = m.createData()
+        q0 = pin.neutral(m)
+        pin.forwardKinematics(m, data, q0)
+        objs = list(collision.geom_model.geometryObjects)
+        used = sorted({i for p in collision.pairs for i in p})
+        arm_s, body_s, fields = [], [], []  # arm: (obj, arm, joint, centre, r); body: (obj, centre, r)
+        self.objects: dict[int, tuple[str, list[int]]] = {}  #: object -> (kind, indices of its spheres/fields)
+        for oi in used:
+            o = objs[oi]
+            g = o.geometry
+            kind = type(g).__name__
+            chain = _arm_of_joint(m, o.parentJoint)
+            if chain is not None:
+                a, k = chain
+                # the object's placement in its arm joint's frame (fingers: at their neutral position)
+                M = o.placement
+                jid = o.parentJoint
+                while m.names[jid] != arm_joint_names(ARMS[a])[k]:
+                    M = m.jointPlacements[jid] * M
+                    jid = m.parents[jid]
+                if kind == "Sphere":
+                    cs, rs = np.zeros((1, 3)), np.array([float(g.radius)])
+                elif kind == "Cylinder":
+                    cs, rs = along_axis(np.array([0.0, 0.0, g.halfLength]), ARM_BULGE, float(g.radius))
+                elif kind == "Box":
+                    cs, rs = along_axis(np.asarray(g.halfSide), ARM_BULGE)
+                else:
+                    raise ValueError(f"{o.name}: no sphere fit for an arm object of type {kind}")
+                first = len(arm_s)
+                arm_s += [(oi, a, k, M.act(c), r) for c, r in zip(cs, rs)]
+                self.objects[oi] = ("arm", list(range(first, len(arm_s))))
+            else:
+                W = data.oMi[o.parentJoint] * o.placement
+                if kind == "Sphere":
+                    body_s.append((oi, W.translation.copy(), float(g.radius)))
+                    self.objects[oi] = ("body", [len(body_s) - 1])
+                elif hasattr(g, "num_tris"):
+                    origin, h, vals = distance_field(g)
+                    fields.append((oi, W.rotation.copy(), W.translation.copy(), origin, h, vals))
+                    self.objects[oi] = ("field", [len(fields) - 1])
+                else:
+                    raise ValueError(f"{o.name}: no model for a body object of type {kind}")
+        self.names = [o.name for o in objs]
+        self.sa = np.array([s[1] for s in arm_s], dtype=np.int64)
+        self.sj = np.array([s[2] for s in arm_s], dtype=np.int64)
+        self.sc = np.array([s[3] for s in arm_s])
+        self.sr = np.array([s[4] for s in arm_s])
+        self.bc = np.array([s[1] for s in body_s]).reshape(-1, 3)
+        self.br = np.array([s[2] for s in body_s])
+        self.fR = np.array([f[1] for f in fields]).reshape(-1, 3, 3)
+        self.ft = np.array([f[2] for f in fields]).reshape(-1, 3)
+        self.forg = np.array([f[3] for f in fields]).reshape(-1, 3)
+        self.fh = np.array([f[4] for f in fields])
+        self.fshape = np.array([f[5].shape for f in fields], dtype=np.int64).reshape(-1, 3)
+        self.foff = np.cumsum([0] + [f[5].size for f in fields[:-1]]).astype(np.int64)
+        self.fvals = np.concatenate([f[5].ravel() for f in fields]) if fields else np.zeros(1)
+        # the sphere pairs of every object pair; obj_pair[p]: the index of p's object pair in collision.pairs
+        # each arm object's bounding sphere in its joint's frame: (arm, joint, centre, radius)
+        bound_of, bounds = {}, []
+        for oi, (kind_o, idx) in self.objects.items():
+            if kind_o == "arm":
+                cs, rs = self.sc[idx], self.sr[idx]
+                mid = 0.5 * (cs.min(0) + cs.max(0))
+                bound_of[oi] = len(bounds)
+                bounds.append((self.sa[idx[0]], self.sj[idx[0]], *mid, float((np.linalg.norm(cs - mid, axis=1) + rs).max())))
+        pairs, kind, offset, obj_pair, groups = [], [], [], [], []
+        for n, (A, B) in enumerate(collision.pairs):
+            (ka, ia), (kb, ib) = self.objects[A], self.objects[B]
+            if ka != "arm":
+                (ka, ia), (kb, ib), A, B = (kb, ib), (ka, ia), B, A
+            code = {"arm": 0, "body": 1, "field": 2}[kb]
+            groups.append((len(pairs), len(pairs) + len(ia) * len(ib), code, bound_of[A],
+                           bound_of[B] if code == 0 else ib[0]))
+            for i in ia:
+                for j in ib:
+                    pairs.append((i, j))
+                    kind.append(code)
+                    offset.append(FIELD_ERROR if code == 2 else 0.0)
+                    obj_pair.append(n)
+        self.groups = np.array(groups, dtype=np.int64).reshape(-1, 5)
+        self.bounds = np.array(bounds, dtype=float).reshape(-1, 6)
+        self.pairs = np.array(pairs, dtype=np.int64).reshape(-1, 2)
+        self.kind = np.array(kind, dtype=np.int64)
+        self.offset = np.array(offset)
+        self.obj_pair = np.array(obj_pair, dtype=np.int64)
+        self.n_object_pairs = len(collision.pairs)
+        P = len(self.kind)
+        self._k, self._d, self._g = np.empty(P, dtype=np.int64), np.empty(P), np.empty((P, 14))
+        self._lower = np.empty(2)
+        self.near(np.zeros(14), 0.0)  # compile or load the machine code now
+
+    def args(self) -> tuple:
+        """The model's arrays in :func:`_pair_gradients`' order (from ``sa`` to ``bounds``)."""
+        return (self.sa, self.sj, self.sc, self.sr, self.bc, self.br, self.fR, self.ft, self.forg, self.fh,
+                self.fshape, self.foff, self.fvals, self.pairs, self.kind, self.offset, self.groups, self.bounds)
+
+    def near(self, arm_q: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(pair indices, distances (m), gradients (n, 14) m/rad) of the sphere pairs closer than
+        ``limit`` (m) at ``arm_q`` (14,) rad, ARM_JOINTS order."""
+        qa = np.ascontiguousarray(arm_q, dtype=float).reshape(2, 7)
+        n = _pair_gradients(qa, self.MR, self.Mp, *self.args(), float(limit), self._k, self._d, self._g, self._lower)
+        return self._k[:n].copy(), self._d[:n].copy(), self._g[:n].copy()
+
+    def object_distances(self, arm_q: np.ndarray) -> np.ndarray:
+        """(n_object_pairs,) m: each object pair's distance (the least of its sphere pairs', less offsets)."""
+        k, d, _ = self.near(arm_q, np.inf)
+        out = np.full(self.n_object_pairs, np.inf)
+        np.minimum.at(out, self.obj_pair[k], d)
+        return out

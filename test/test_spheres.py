@@ -1,0 +1,156 @@
+"""The sphere model of Baxter's collision geometry (baxter_sim.spheres) against coal's meshes, its gradients
+against finite differences, and the collision term of the IK (real URDF, real coal, real dataset)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from baxter_sim.collision import SelfCollision
+from baxter_sim.ik import BoneIK
+from baxter_sim.retarget import human_bones
+from baxter_sim.robot import load_baxter
+from baxter_sim.spherefit import ARM_BULGE, FIELD_ERROR, along_axis, excess, surface_samples
+
+
+@pytest.fixture(scope="module")
+def model():
+    robot = load_baxter()
+    col = SelfCollision(robot)
+    ik = BoneIK(robot, collision=col)
+    # the reference: coal's distances on the meshes as Pinocchio loads them (OBBRSS), the checker's pairs
+    gm = robot.collision_model.copy()
+    for a, b in col.pairs:
+        gm.addCollisionPair(pin.CollisionPair(a, b))
+    return robot, col, ik, gm, gm.createData(), robot.model.createData()
+
+
+def coal_distances(model, arm_q: np.ndarray) -> np.ndarray:
+    robot, col, ik, gm, gd, data = model
+    pin.updateGeometryPlacements(robot.model, data, gm, gd, ik.full_q(arm_q))
+    return np.array([pin.computeDistance(gm, gd, k).min_distance for k in range(len(gm.collisionPairs))])
+
+
+def dataset_configurations(ik: BoneIK, real_data, every: int = 100) -> list[np.ndarray]:
+    """Every 4th frame of every ``every``-th clip, by the per-frame IK without the collision term (it goes into
+    the body) and with it (it keeps near the body)."""
+    from t2a_model.data import load_dataset
+
+    raw = BoneIK(ik.robot)
+    out = []
+    for c in load_dataset(real_data).clips[::every]:
+        seed = seed_c = None
+        for k, b in enumerate(human_bones(c.action)):
+            seed, seed_c = raw.solve(b, seed), ik.solve(b, seed_c)
+            if k % 4 == 0:
+                out += [seed, seed_c]
+    return out
+
+
+@pytest.mark.parametrize("half, radius", [((0.0, 0.0, 0.136), 0.06), ((0.0, 0.0, 0.023), 0.04),
+                                           ((0.005, 0.007, 0.0565), None)])
+def test_arm_spheres_cover_their_cylinder_or_box(half, radius):
+    """The spheres of an arm object cover every point of its surface (sampled every 2 mm), and their radii
+    exceed the object's cross-section (cylinder radius, box half diagonal) by at most ARM_BULGE."""
+    import coal
+
+    h = np.array(half)
+    g = coal.Cylinder(radius, 2 * h[2]) if radius is not None else coal.Box(*(2 * h))
+    c, r = along_axis(h, ARM_BULGE, radius)
+    assert excess(surface_samples(g, 0.002), c, r) < 1e-9
+    cross = radius if radius is not None else np.linalg.norm(np.sort(h)[:2])
+    assert np.all(r <= cross + ARM_BULGE + 1e-12)
+
+
+def test_sphere_distances_are_at_most_the_mesh_distances(model, real_data):
+    """For every checked pair, the sphere distance (less the stated offsets: FIELD_ERROR for the torso and
+    pedestal fields, 0 for spheres that cover their object) is at most coal's mesh distance, on random
+    configurations and on dataset frames; and it is not far below it where the pair is near (within 3 cm: the model is
+    no more conservative than the bulge and the field error), so that the collision term does not keep
+    the arms needlessly far from the body."""
+    robot, col, ik, *_ = model
+    rng = np.random.default_rng(0)
+    qs = [rng.uniform(ik.lower, ik.upper) for _ in range(60)] + dataset_configurations(ik, real_data)
+    gaps, near_gaps = [], []
+    for q in qs:
+        d_mesh = coal_distances(model, q)
+        d_sph = ik.spheres.object_distances(q)
+        apart = d_mesh > 1e-4  # coal's distance is 0 (or a penetration depth) for pairs in contact
+        gaps.append((d_sph - d_mesh)[apart])
+        # tightness within 3 cm (the collision term acts within 5 cm; the fields are clamped at FIELD_PAD), where
+        # the spheres are apart too: an arm object inside the torso has a positive coal
+        # distance (the distance of a triangle mesh is to its triangles), a negative field distance
+        near_gaps.append((d_sph - d_mesh)[apart & (d_mesh < 0.03) & (d_sph > 0.0)])
+    gaps, near_gaps = np.concatenate(gaps), np.concatenate(near_gaps)
+    assert gaps.max() <= 1e-6, f"a sphere distance exceeds its mesh distance by {gaps.max() * 1000:.2f} mm"
+    assert len(near_gaps) > 200
+    assert np.median(near_gaps) > -(ARM_BULGE + FIELD_ERROR), np.median(near_gaps)
+    assert np.percentile(near_gaps, 5) > -2 * (ARM_BULGE + FIELD_ERROR), np.percentile(near_gaps, 5)
+
+
+def test_a_pair_in_contact_has_a_negative_sphere_distance(model):
+    """The other direction of the bound: where coal finds contact (margin 0), some sphere pair of it is below 0."""
+    robot, col, ik, *_ = model
+    rng = np.random.default_rng(1)
+    seen = 0
+    for _ in range(200):
+        q = rng.uniform(ik.lower, ik.upper)
+        if not col.in_collision(ik.full_q(q), margin=0.0):
+            continue
+        seen += 1
+        names = set(col.colliding_pairs(ik.full_q(q), margin=0.0))
+        d = ik.spheres.object_distances(q)
+        for k, pair in enumerate(col.pair_names):
+            if pair in names:
+                assert d[k] <= 0.0, (pair, d[k])
+    assert seen > 20
+
+
+def test_gradients_equal_finite_differences(model, real_data):
+    """d(distance)/d(joint angle) of every sphere pair within 0.1 m, from the compiled kinematics, against
+    central differences (1e-6 rad), on random configurations and dataset frames."""
+    robot, col, ik, *_ = model
+    rng = np.random.default_rng(2)
+    qs = [rng.uniform(ik.lower, ik.upper) for _ in range(20)] + dataset_configurations(ik, real_data, every=400)
+    h, checked = 1e-6, 0
+    for q in qs:
+        k, d, g = ik.spheres.near(q, 0.1)
+        for j in range(14):
+            e = np.zeros(14)
+            e[j] = h
+            kp, dp, _ = ik.spheres.near(q + e, np.inf)
+            km, dm, _ = ik.spheres.near(q - e, np.inf)
+            fd = (dp[k] - dm[k]) / (2 * h)  # with limit inf every pair is returned, in order
+            # the field is trilinear: its gradient jumps across cell faces, where a difference straddles one
+            ok = np.abs(fd - g[:, j]) <= 1e-5 + 1e-4 * np.abs(g[:, j])
+            smooth = ik.spheres.kind[k] != 2
+            assert np.all(ok[smooth]), (j, np.abs(fd - g[:, j])[smooth].max())
+            assert ok.mean() > 0.97
+            checked += len(k)
+    assert checked > 1000
+
+
+def test_the_collision_term_keeps_the_ik_out_of_the_body(model, real_data):
+    """Per-frame IK of dataset clips whose raw IK goes into the body: with the collision term, at most a quarter
+    as many frames fail coal's check (it is a penalty, and the per-frame IK takes at most 8 steps a frame; the
+    smoothing and the mesh check of baxter_sim.frames do the rest), while the bones are followed nearly as well."""
+    from t2a_model.data import load_dataset
+
+    robot, col, ik, *_ = model
+    raw = BoneIK(robot)
+    clips = {c.clip_id: c for c in load_dataset(real_data).clips}
+    for cid in ("0003", "0994", "2302"):
+        bones = human_bones(clips[cid].action)
+        seed_r = seed_c = None
+        inside = clear = 0
+        cos_r, cos_c = [], []
+        for b in bones:
+            seed_r, seed_c = raw.solve(b, seed_r), ik.solve(b, seed_c)
+            inside += col.in_collision(raw.full_q(seed_r))
+            clear += not col.in_collision(ik.full_q(seed_c))
+            cos_r.append((raw.link_directions(seed_r) * b).sum(-1).mean())
+            cos_c.append((ik.link_directions(seed_c) * b).sum(-1).mean())
+        assert inside >= 8, f"{cid}: the raw IK was expected in the body"
+        assert len(bones) - clear <= inside / 4, f"{cid}: {len(bones) - clear} frames in collision with the term"
+        assert np.mean(cos_c) > np.mean(cos_r) - 0.02
