@@ -152,8 +152,9 @@ class BoneIK:
             self._near = (np.empty(P, dtype=np.int64), np.empty(P), np.empty((P, 14)), np.empty(2))
         self.iterations = 0  #: iterations used by the last :meth:`solve`
         # compile (first use on this machine, ~3 s) or load the cached machine code (~0.2 s) now,
-        # not at the first request
+        # not at the first request (the solve, and the bone Jacobians of the whole-clip smoothing)
         self.solve(self.link_directions(self.posture), self.posture)
+        self.bone_jacobians(self.posture)
 
     # -- forward quantities ------------------------------------------------------------
     def full_q(self, arm_q: np.ndarray) -> np.ndarray:
