@@ -18,6 +18,7 @@ FIELD_PAD = 0.15  #: m, the fields reach this far outside a mesh (farther: clamp
 #: m, bound on |field - mesh distance| (the samples' spacing, interpolation between grid points);
 #: measured at most 4.9 mm against coal (test_spheres.py)
 FIELD_ERROR = 0.006
+FIELD_VERSION = 1  #: part of the fields' cache key: raise it when :func:`distance_field` computes them differently
 
 
 def _mesh_arrays(g) -> tuple[np.ndarray, np.ndarray]:
@@ -106,10 +107,10 @@ def _winding_number(p: np.ndarray, V: np.ndarray, T: np.ndarray) -> float:
 
 def distance_field(g, spacing: float = FIELD_SPACING) -> tuple[np.ndarray, float, np.ndarray]:
     """(origin (3,) m, spacing m, values (nx, ny, nz) m): the signed distance to mesh ``g`` (its own
-    frame) on a grid, negative inside, clamped to +-``FIELD_PAD``. Cached on disk (it takes seconds),
-    keyed by the mesh and the parameters."""
+    frame) on a grid, negative inside, clamped to +-``FIELD_PAD``. Cached on disk (it takes 45-100 s on a
+    2-core CPU), keyed by the mesh, the parameters and :data:`FIELD_VERSION`."""
     V, T = _mesh_arrays(g)
-    key = hashlib.sha1(V.tobytes() + T.tobytes() + repr((spacing, FIELD_SAMPLES, FIELD_PAD)).encode()).hexdigest()[:16]
+    key = hashlib.sha1(V.tobytes() + T.tobytes() + repr((spacing, FIELD_SAMPLES, FIELD_PAD, FIELD_VERSION)).encode()).hexdigest()[:16]
     from t2a_model.data import default_cache_dir
 
     path = default_cache_dir() / f"distance_field_{key}.npz"
