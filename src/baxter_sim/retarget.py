@@ -40,11 +40,12 @@ what was done, a :class:`RetargetResult`) turns (T, 24) Text2Action pose vectors
    blend is planned by :class:`~baxter_sim.blend.BlendPlanner` (RRT-connect, the straight path and
    the usual detours as its first samples), its legs checked in the same way
    (:class:`~baxter_sim.pathcheck.PathChecker`).
-4. **Time scaling** (:mod:`baxter_sim.timescale`): the nominal timing is 10 frames/s;
-   segments are stretched (never below the nominal frame time) until no joint exceeds
-   its URDF velocity limit times ``velocity_safety`` nor ``acceleration_limit``
-   (``time_scaling``: "rebalanced", each segment as slow as it needs; "segments", the
-   stretch-only passes used before issue 11; "uniform", one factor). With a ``start``
+4. **Time scaling** (:mod:`baxter_sim.timeopt`, :mod:`baxter_sim.timescale`): the nominal timing
+   is 10 frames/s; the robot goes as fast as it can without any joint exceeding its URDF velocity
+   limit times ``velocity_safety`` nor ``acceleration_limit`` on the executed curve, but never faster
+   than the person (``time_scaling``: "optimal", path speeds chosen along the spline through the
+   frames; "rebalanced", each segment as slow as it needs; "segments", the stretch-only passes used
+   before issue 11; "uniform", one factor). With a ``start``
    configuration (the robot's current state, at rest) a rest-to-rest cubic within the
    same limits leads into the first frame.
 """
@@ -64,7 +65,8 @@ from .frames import FrameRepair, RepairConfig
 from .ik import BoneIK, IKConfig
 from .pathcheck import PathChecker
 from .robot import ARM_JOINTS, Baxter, load_baxter
-from .timescale import DEFAULT_ACCELERATION, scale_segments
+from .timeopt import TIME_SCALINGS, time_scale
+from .timescale import DEFAULT_ACCELERATION
 from .trajectory import Trajectory
 
 __all__ = ["ACCELERATION_LIMIT_RANGE", "BlendRoute", "DEFAULT_VELOCITY_SAFETY", "NOMINAL_FRAME_DT", "RepairConfig",
@@ -138,10 +140,11 @@ class RetargetConfig:
     #: smoothing, the per-frame IK alone (the retargeter before issue 11)
     acceleration_cost: float = 3e-4
     velocity_cost: float = 3e-4  #: m^2, see ``acceleration_cost``
-    #: "rebalanced" (stretch and shrink segments toward their limit, never below frame_dt),
-    #: "segments" (stretch only; the retargeter before issue 11) or "uniform" (one factor):
+    #: "optimal" (near time-optimal path speeds on the executed curve, never faster than frame_dt:
+    #: :func:`~baxter_sim.timeopt.optimal_segments`), "rebalanced" (stretch and shrink segments toward
+    #: their limit), "segments" (stretch only; the retargeter before issue 11) or "uniform" (one factor):
     #: see :func:`~baxter_sim.timescale.scale_segments`
-    time_scaling: str = "rebalanced"
+    time_scaling: str = "optimal"
     ik: IKConfig = field(default_factory=IKConfig)  #: the per-frame IK (:mod:`baxter_sim.ik`)
     repair: RepairConfig = field(default_factory=RepairConfig)  #: the collision repair (:mod:`baxter_sim.frames`)
 
@@ -152,7 +155,6 @@ class RetargetConfig:
                       "repair": RepairConfig(clear_bends=(), repair_one_arm=False, stuck_step=0.0), **kw})
 
 
-TIME_SCALINGS = ("rebalanced", "segments", "uniform")  #: the values of ``RetargetConfig.time_scaling``
 
 
 def human_bones(poses: np.ndarray) -> np.ndarray:
@@ -291,8 +293,9 @@ class Retargeter:
         poses = validate_poses(poses)
         cfg = self.config
         q, repaired, pairs, near = self.frames.solve(human_bones(poses))
-        h, v, scale_info = scale_segments(q, cfg.frame_dt, self.max_velocity, self.max_acceleration,
-                                          method=cfg.time_scaling)
+        bounds = (self.lower, self.upper)
+        h, v, scale_info = time_scale(q, cfg.frame_dt, self.max_velocity, self.max_acceleration, cfg.time_scaling,
+                                      bounds=bounds)
         stops = np.zeros(len(q), dtype=bool)
         for _ in range(4):  # new stops change the neighbouring segments' curves: check again
             hit = self.paths.curve_hits(q, v, h, cfg.curve_deviation_check, near, stops)
@@ -300,8 +303,8 @@ class Retargeter:
                 break
             stops[:-1] |= hit
             stops[1:] |= hit
-            h, v, scale_info = scale_segments(q, cfg.frame_dt, self.max_velocity, self.max_acceleration, stops=stops,
-                                              method=cfg.time_scaling)
+            h, v, scale_info = time_scale(q, cfg.frame_dt, self.max_velocity, self.max_acceleration, cfg.time_scaling,
+                                          stops=stops, bounds=bounds)
         times = np.concatenate([[0.0], np.cumsum(h)])
         nominal = cfg.frame_dt * (len(q) - 1)
         res = dict(slowdown=float(times[-1] / nominal) if nominal > 0 else 1.0,

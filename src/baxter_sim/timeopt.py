@@ -35,7 +35,11 @@ import numba
 import numpy as np
 from scipy.linalg import solve_banded
 
-from .timescale import segment_peaks
+from .timescale import TIME_SCALINGS as _HEURISTIC, scale_segments, segment_peaks
+
+#: the values of ``RetargetConfig.time_scaling``: "optimal" (:func:`optimal_segments`) or a method of
+#: :func:`~baxter_sim.timescale.scale_segments`
+TIME_SCALINGS = ("optimal", *_HEURISTIC)
 
 
 
@@ -269,4 +273,13 @@ def optimal_segments(q: np.ndarray, dt: float, vmax: np.ndarray, amax: np.ndarra
     return h, v, {"passes": passes, "uniform_factor": f}
 
 
-__all__ = ["optimal_segments", "spline_tangents"]
+def time_scale(q: np.ndarray, dt: float, vmax: np.ndarray, amax: np.ndarray, method: str = "optimal",
+               stops: np.ndarray | None = None, bounds: tuple[np.ndarray, np.ndarray] | None = None):
+    """(durations, knot velocities, info) of the path ``q`` by ``method`` (one of :data:`TIME_SCALINGS`);
+    ``bounds`` (the position limits) matter to "optimal" only (the others stay between the knots)."""
+    if method == "optimal":
+        return optimal_segments(q, dt, vmax, amax, stops=stops, bounds=bounds)
+    return scale_segments(q, dt, vmax, amax, stops=stops, method=method)
+
+
+__all__ = ["TIME_SCALINGS", "optimal_segments", "spline_tangents", "time_scale"]

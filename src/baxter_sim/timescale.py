@@ -2,7 +2,7 @@
 
 The trajectory between knots is the piecewise cubic Hermite curve through the knot
 positions (rad) and velocities (rad/s): that is what a ``JointTrajectory`` with positions
-and velocities means, and what the simulator interpolates. Knot velocities are the
+and velocities means, and what the simulator interpolates. Here the knot velocities are the
 monotone PCHIP slopes (Fritsch-Carlson, harmonic mean; zero at local extrema and at both
 ends), so between two knots a joint never leaves the interval spanned by them: position
 limits that hold at the knots hold everywhere.
@@ -13,19 +13,12 @@ at the ends or at the vertex). Scaling all segment durations by ``f`` divides PC
 velocities by ``f`` and accelerations by ``f**2`` (the slopes are homogeneous), which
 gives the guarantee at the end of :func:`scale_segments`.
 
-Scaling only ever slows down: no segment is shorter than the nominal frame time. That is
-why this is not a time-optimal parametrisation (toppra's): those run each segment as fast
-as the limits allow, faster than the paper's 10 frames/s wherever the motion is slow.
-Three ways to choose the durations (``method``), compared on the same paths by
-``bench/measure_retarget_dataset.py --compare-time-scaling`` (slow-down p50 on the
-retargeter's smoothed paths, all 2,337 dataset clips / 100 generated actions): uniform
-4.21 / 4.02, segments 1.77 / 1.42, rebalanced 1.71 / 1.36. For reference TOPP-RA
-(toppra 0.6.10 on a cubic spline through the same knots, 4 grid points a segment, run
-outside the project) gave 1.32 / 1.00, and 1.34 / 1.17 when also held to at most
-10 frames/s (every 10th clip). It is not used: its limits hold at the grid points only,
-its spline is not the Hermite curve through the knots that a JointTrajectory means (the
-curve that is limit-checked and collision-checked here), and it took 6 to 7 ms a clip,
-most of the 10 ms budget of a whole retargeting.
+These heuristics only ever slow down: no segment is shorter than the nominal frame
+time, and the knot velocities are PCHIP's. The retargeter's default is the near
+time-optimal timing of :mod:`baxter_sim.timeopt` (knot velocities along the spline
+through the knots, path speeds chosen by dynamic programming), which uses
+:func:`segment_peaks` and :func:`hermite` from here. Slow-down p50 of the three below and
+of TOPP-RA on the same paths: ``bench/measure_retarget_dataset.py --compare-time-scaling``.
 
 * ``"uniform"``: every segment stretched by one factor, the rhythm kept exactly; the
   slowest moment of the clip sets the tempo of all of it.
@@ -47,6 +40,8 @@ from __future__ import annotations
 import numpy as np
 
 _TINY = 1e-300
+#: the methods of :func:`scale_segments`
+TIME_SCALINGS = ("rebalanced", "segments", "uniform")
 #: rad/s^2: the joint acceleration limit of the retargeter's time scaling by default, and the bound of the
 #: simulator's hand-over from a running trajectory to a new one (Rethink publishes none for Baxter; the
 #: retargeter's documentation says why 4)
@@ -145,7 +140,7 @@ def scale_segments(q: np.ndarray, dt: float, vmax: np.ndarray, amax: np.ndarray,
                 break
             h = np.maximum(dt, h * np.sqrt(r) * 1.001)  # damped: sqrt of the ratio each pass
         h = best_h
-    elif method != "uniform":
+    elif method not in TIME_SCALINGS:
         raise ValueError(f"unknown time-scaling method {method!r}")
     v = velocities(h)
     f = float(max(1.0, _ratios(q, v, h, vmax, amax).max()))
