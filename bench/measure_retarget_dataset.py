@@ -1,37 +1,35 @@
-"""Retarget Text2Action dataset clips and generated actions; today's retargeter beside the new one.
+"""Retarget Text2Action dataset clips and generated actions: a reference commit beside the working tree.
 
-    python bench/measure_retarget_dataset.py --data DIR [--every N | --limit N] [--generated N]
-        [--compare-time-scaling] [--json out.json]
+    python bench/measure_retarget_dataset.py --data DIR [--sets clips,generated,hard] [--every N | --limit N]
+        [--generated N] [--ref 2cc7bb7] [--no-toppra] [--json out.json]
 
-Two retargeters run on the same actions, interleaved clip by clip (so the times see the
-same machine load): ``per-frame`` is the retargeter before issue 11
-(``RetargetConfig.per_frame()``: per-frame IK, stretch-only time scaling) and ``new`` the
-default ``RetargetConfig()`` (whole-clip smoothing of the IK for tempo, rebalanced time
-scaling). The sets: dataset clips (all, every N-th with ``--every``, or the first N with
-``--limit``) and, with ``--generated N``, N samples of each of 20 sentences from the
-shipped model (``Text2Action.load().generate(sentence, N, seed=i)``; this imports torch,
-the retargeter does not). Per action (no start configuration):
+Two retargeters, each ``Retargeter()`` with its defaults, each in a process of its own
+(``bench/retarget_worker.py``): the reference commit (``--ref``, its tree unpacked with ``git archive`` into
+``/tmp/t2a-ref-COMMIT``) and this tree. They get the same actions, interleaved action by action (one runs
+while the other waits, so the times see the same machine load), and everything below is measured here, by
+this tree's code, on the trajectories they return. The sets: ``clips``, the dataset clips (every N-th with
+``--every``, the first N with ``--limit``); ``generated``, N samples of each of 20 sentences from the shipped
+model (``Text2Action.load().generate(sentence, N, seed=i)``; this imports torch, the retargeter does not);
+``hard``, the 26 hard clips of ``bench/compare_ik_pink.py`` (:func:`hard_set`). Per action (no start
+configuration):
 
-* limits: positions on the Hermite curve densely sampled (20 per segment) against the
-  URDF position limits; the exact per-segment velocity and acceleration peaks against
-  the URDF velocity limit x safety factor and the acceleration limit (relative
-  tolerance 1e-6). A trajectory counts once if it exceeds any of them.
-* self-collision after repair: every knot checked by coal on *every* pair (no broad
-  phase) with the meshes as Pinocchio loads them, i.e. independently of the
-  retargeter's own fast check; and the executed path (the Hermite curve, 10 points per
-  segment) and a blend into each action from the previous action's last frame, checked
-  for contact (margin 0) with the same meshes.
-* agreement: cosine between each human bone direction and the robot's link direction
-  (s1->e1 upper arm, e1->w1 forearm), per frame, arm and bone (mean and 10th percentile),
-  and per frame (the mean of its four cosines; 10th percentile).
-* joint speed at the nominal 10 frames/s (largest |q[k+1] - q[k]| / 0.1 s of the knots
-  before time scaling): the motion the time scaling has to slow down.
-* slow-down factor: trajectory duration / nominal duration (3.1 s at 10 frames/s).
-* time per action (ms) of ``Retargeter.retarget_with_info``, medians; and the extra time of
-  the blend (the call with the previous end as start minus the call without), p50 and p95.
-
-``--compare-time-scaling`` also prints the slow-down p50 of the three time scalings
-(uniform, segments, rebalanced) on each retargeter's paths.
+* limits: positions on the Hermite curve (20 samples a segment) against the URDF position limits; velocity
+  and acceleration against the URDF velocity limit x 0.9 and 4 rad/s^2, both as the exact per-segment peaks
+  and sampled every 1 ms the way the simulator interpolates (relative tolerance 1e-6). A trajectory counts
+  once if it exceeds any of them.
+* self-collision: every knot checked by coal on *every* pair (no broad phase) with the meshes as Pinocchio
+  loads them; and the executed path (the Hermite curve, 10 points a segment) for contact (margin 0).
+* agreement: cosine between each human bone direction and the robot's link direction (s1->e1 upper arm,
+  e1->w1 forearm) per frame, arm and bone (mean, 10th percentile); frozen: an action where a person's bone
+  swings more than 30 deg while the robot's link swings less than 10 deg.
+* slow-down: trajectory duration / nominal duration (10 frames/s); and on the same paths (each
+  retargeter's frames as it returns them, no start), TOPP-RA (toppra 0.6.10, optional:
+  ``pip install toppra==0.6.10``): the not-a-knot cubic spline through the frames at 0.1 s spacing,
+  joint velocity and acceleration constraints (the same limits), 4 grid points a segment, rest to rest;
+  "capped" adds ds/dt <= 1 (no faster than 10 frames/s), and "capped, 1 ms" is that duration stretched
+  until its own output holds the limits sampled every 1 ms (TOPP-RA holds them at its grid points only).
+  Beside it, this tree's time scalings on the same paths (without the curve check's rest knots).
+* time per action (ms) of ``Retargeter.retarget_with_info``: p50, p95 and the ratio to the reference.
 """
 
 from __future__ import annotations
@@ -39,17 +37,24 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import pickle
+import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
 from baxter_sim.collision import SelfCollision
-from baxter_sim.retarget import TIME_SCALINGS, BlendRoute, RetargetConfig, Retargeter, human_bones
-from baxter_sim.robot import load_baxter
-from baxter_sim.timescale import hermite_sample, scale_segments, segment_peaks
+from baxter_sim.ik import BoneIK
+from baxter_sim.retarget import Retargeter, human_bones
+from baxter_sim.robot import ARM_JOINTS, load_baxter
+from baxter_sim.timeopt import TIME_SCALINGS, time_scale
+from baxter_sim.timescale import hermite_rates, hermite_sample, segment_peaks
 
 TOL = 1e-6
+REPO = Path(__file__).resolve().parents[1]
+REFERENCE = "2cc7bb7"  #: the retargeter of issue 23's "today"
 
 #: the generated set: 20 sentences (seed i for sentence i)
 SENTENCES = (
@@ -60,6 +65,8 @@ SENTENCES = (
     "a woman is swimming", "a man is playing the drums", "a person claps above the head", "a man salutes",
     "a woman is stretching her arms up", "a boy is punching", "a man is playing the guitar",
 )
+#: the clips that the old per-frame retargeter froze or that collide in many frames (compare_ik_pink.py's)
+HARD_CLIPS = ("0003", "1139", "2167", "1830", "0678", "0684")
 
 
 def swing(d: np.ndarray) -> np.ndarray:
@@ -70,143 +77,31 @@ def swing(d: np.ndarray) -> np.ndarray:
     return 2.0 * np.degrees(np.arccos(np.clip((d * m).sum(-1), -1.0, 1.0))).max(0)
 
 
-class Tally:
-    """The figures of one retargeter on one set of actions."""
-
-    def __init__(self, rt: Retargeter, col: SelfCollision):
-        self.rt, self.col = rt, col
-        self.exceeded = {"position": 0, "velocity": 0, "acceleration": 0, "any": 0}
-        self.frames = self.colliding = self.repaired = self.rest_knots = 0
-        self.path_contact_samples = self.path_contact_traj = self.path_samples = self.blend_contact = 0
-        self.routes: dict[str, int] = {}
-        self.cos, self.cos_frame, self.slow, self.ms, self.speed = [], [], [], [], []
-        self.blend_s = []  #: s, the blends' durations
-        self.blend_ms = []  #: time of the retargeting with a start minus without: the blend's
-        self.prev_end = None
-        self.frozen = 0  #: actions where a person's bone swings > 30 deg while the robot's link swings < 10 deg
-
-    def add(self, action: np.ndarray, blend: bool = True) -> None:
-        rt, col = self.rt, self.col
-        t0 = time.perf_counter()
-        info = rt.retarget_with_info(action)
-        self.ms.append((time.perf_counter() - t0) * 1e3)
-        tr = info.trajectory
-        q, v, t = tr.positions, tr.velocities, tr.times
-        vp, ap_ = segment_peaks(q, v, np.diff(t))
-        _, qs, _, _ = hermite_sample(t, q, v, per_segment=20)
-        bad = {
-            "position": bool(np.any(qs < rt.lower - TOL) or np.any(qs > rt.upper + TOL)),
-            "velocity": bool(np.any(vp > rt.max_velocity * (1 + TOL))),
-            "acceleration": bool(np.any(ap_ > rt.max_acceleration * (1 + TOL))),
-        }
-        bad["any"] = not (np.all(np.isfinite(q)) and np.all(np.diff(t) > 0)) or any(bad.values())
-        for k, b in bad.items():
-            self.exceeded[k] += b
-        bones = human_bones(action)
-        links = []
-        for k in range(len(q)):
-            self.frames += 1
-            self.colliding += col.in_collision_exhaustive(rt.ik.full_q(q[k]))
-            links.append(rt.ik.link_directions(q[k]))
-            cs = (links[-1] * bones[k]).sum(-1)
-            self.cos.extend(cs.ravel())
-            self.cos_frame.append(cs.mean())
-        self.frozen += bool(np.any((swing(bones) > 30.0) & (swing(np.stack(links)) < 10.0)))
-        if len(q) > 1:
-            self.speed.append(float(np.abs(np.diff(q, axis=0)).max() / rt.config.frame_dt))
-        # the executed path (Hermite curve, 10 points per segment) and a blend from the previous
-        # action's last frame (a robot going on from one action to the next): contact at margin 0
-        _, qd, _, _ = hermite_sample(t, q, v, per_segment=10)
-        hits = sum(col.in_collision(rt.ik.full_q(x), margin=0.0) for x in qd)
-        self.path_contact_samples += hits
-        self.path_contact_traj += hits > 0
-        self.path_samples += len(qd)
-        if blend and self.prev_end is not None:
-            t0 = time.perf_counter()
-            tbi = rt.retarget_with_info(action, start=self.prev_end)
-            self.blend_ms.append((time.perf_counter() - t0) * 1e3 - self.ms[-1])
-            tb, off = tbi.trajectory, tbi.frame_offset
-            self.routes[tbi.blend_route.value] = self.routes.get(tbi.blend_route.value, 0) + 1
-            self.blend_s.append(tbi.blend_duration)
-            _, qb, _, _ = hermite_sample(tb.times[: off + 1], tb.positions[: off + 1], tb.velocities[: off + 1], per_segment=10)
-            self.blend_contact += any(col.in_collision(rt.ik.full_q(x), margin=0.0) for x in qb)
-        self.prev_end = q[-1]
-        self.rest_knots += len(info.rest_knots)
-        self.repaired += len(info.repaired_frames)
-        self.slow.append(info.slowdown)
-
-    def figures(self) -> dict:
-        slow, cos = np.array(self.slow), np.array(self.cos)
-        return {
-            "actions": len(self.slow), "frames": self.frames,
-            "trajectories_exceeding_limits": dict(self.exceeded),
-            "frames_repaired": self.repaired,
-            "frames_in_collision_after_repair": int(self.colliding),
-            "frames_brought_to_rest": int(self.rest_knots),
-            "path_samples_in_contact": int(self.path_contact_samples), "path_samples": int(self.path_samples),
-            "trajectories_with_path_contact": int(self.path_contact_traj),
-            "blend_routes": dict(self.routes), "blends_with_contact": int(self.blend_contact),
-            "blend_s_p50": float(np.median(self.blend_s)) if self.blend_s else 0.0,
-            "blend_s_p90": float(np.percentile(self.blend_s, 90)) if self.blend_s else 0.0,
-            "blend_extra_ms_p50": float(np.median(self.blend_ms)) if self.blend_ms else 0.0,
-            "blend_extra_ms_p95": float(np.percentile(self.blend_ms, 95)) if self.blend_ms else 0.0,
-            "frozen_actions": int(self.frozen),
-            "cosine_mean": float(cos.mean()), "cosine_p10": float(np.percentile(cos, 10)),
-            "cosine_per_frame_p10": float(np.percentile(self.cos_frame, 10)),
-            "joint_speed_at_10fps_p50": float(np.median(self.speed)),
-            "joint_speed_at_10fps_p90": float(np.percentile(self.speed, 90)),
-            "slowdown_percentiles": {str(p): float(np.percentile(slow, p)) for p in (10, 50, 90, 100)},
-            "retarget_ms_p50": float(np.median(self.ms)), "retarget_ms_p95": float(np.percentile(self.ms, 95)),
-        }
+def boneik_raw(ik: BoneIK, poses: np.ndarray) -> np.ndarray:
+    """Per-frame BoneIK, warm-started, no smoothing or repair (FrameRepair.solve's first loop, baxter_sim.frames)."""
+    bones = human_bones(poses)
+    q = np.empty((len(bones), len(ARM_JOINTS)))
+    seed = None
+    for k, b in enumerate(bones):
+        q[k] = seed = ik.solve(b, seed)
+    return q
 
 
-def rows(f: dict) -> list[tuple[str, str]]:
-    ex = f["trajectories_exceeding_limits"]
-    return [
-        ("actions / frames", f"{f['actions']} / {f['frames']}"),
-        ("trajectories exceeding pos/vel/acc/any", "{position} / {velocity} / {acceleration} / {any}".format(**ex)),
-        ("frames repaired (collision)", str(f["frames_repaired"])),
-        ("frames in collision after repair", str(f["frames_in_collision_after_repair"])),
-        ("frames brought to rest (curve check)", str(f["frames_brought_to_rest"])),
-        ("executed path: samples in contact (trajs)", f"{f['path_samples_in_contact']} ({f['trajectories_with_path_contact']})"),
-        ("blends from previous end: with contact", str(f["blends_with_contact"])),
-        ("blends: in collision (no free route)", str(f["blend_routes"].get(BlendRoute.IN_COLLISION.value, 0))),
-        ("blends: direct / planned / at the first frame",
-         " / ".join(str(f["blend_routes"].get(r.value, 0))
-                    for r in (BlendRoute.DIRECT, BlendRoute.PLANNED, BlendRoute.AT_FIRST_FRAME))),
-        ("blend duration p50 / p90 (s)", f"{f['blend_s_p50']:.2f} / {f['blend_s_p90']:.2f}"),
-        ("blend extra ms p50 / p95", f"{f['blend_extra_ms_p50']:.1f} / {f['blend_extra_ms_p95']:.1f}"),
-        ("bone swings > 30 deg, link < 10 deg (actions)", str(f["frozen_actions"])),
-        ("cosine mean / p10", f"{f['cosine_mean']:.4f} / {f['cosine_p10']:.4f}"),
-        ("cosine p10 of the per-frame mean", f"{f['cosine_per_frame_p10']:.4f}"),
-        ("max joint speed at 10 fps p50 / p90 (rad/s)",
-         f"{f['joint_speed_at_10fps_p50']:.2f} / {f['joint_speed_at_10fps_p90']:.2f}"),
-        ("slow-down p10 / p50 / p90 / max", " / ".join(f"{f['slowdown_percentiles'][k]:.2f}" for k in ("10", "50", "90", "100"))),
-        ("retarget ms p50 / p95", f"{f['retarget_ms_p50']:.1f} / {f['retarget_ms_p95']:.1f}"),
-    ]
-
-
-def print_side_by_side(title: str, names: list[str], figs: list[dict]) -> None:
-    table = [rows(f) for f in figs]
-    w0 = max(len(k) for k, _ in table[0])
-    w = [max(len(n), max(len(v) for _, v in t)) for n, t in zip(names, table)]
-    print(f"\n== {title}")
-    print(f"{'':<{w0}}  " + "  ".join(f"{n:>{wi}}" for n, wi in zip(names, w)))
-    for i, (k, _) in enumerate(table[0]):
-        print(f"{k:<{w0}}  " + "  ".join(f"{t[i][1]:>{wi}}" for t, wi in zip(table, w)))
-
-
-def time_scaling_table(rts: dict[str, Retargeter], actions: list[np.ndarray]) -> dict:
-    """Slow-down p50 of each time scaling on each retargeter's (collision-repaired) paths."""
-    out = {}
-    for name, rt in rts.items():
-        paths = [rt.solve_frames(a)[0] for a in actions]
-        cfg = rt.config
-        for method in TIME_SCALINGS:
-            sl = [scale_segments(q, cfg.frame_dt, rt.max_velocity, rt.max_acceleration, method=method)[0].sum()
-                  / (cfg.frame_dt * (len(q) - 1)) for q in paths if len(q) > 1]
-            out[f"{name} paths, {method}"] = float(np.median(sl))
-    return out
+def hard_set(clips, ik: BoneIK, col: SelfCollision, every: int = 10, extra: int = 20, min_frames: int = 8) -> list:
+    """The named hard clips plus the ``extra`` clips of every ``every``-th whose raw BoneIK collides most."""
+    by_id = {c.clip_id: c for c in clips}
+    named = [by_id[i] for i in HARD_CLIPS if i in by_id]
+    counts = []
+    for c in clips[::every]:
+        if c.clip_id in HARD_CLIPS:
+            continue
+        n = sum(col.in_collision(ik.full_q(x)) for x in boneik_raw(ik, c.action))
+        if n >= min_frames:
+            counts.append((n, c.clip_id, c))
+    counts.sort(key=lambda t: (-t[0], t[1]))
+    print(f"hard set: {len(named)} named clips + {min(extra, len(counts))} of {len(counts)} clips (every {every}-th) "
+          f"whose raw BoneIK collides in >= {min_frames} frames")
+    return named + [c for _, _, c in counts[:extra]]
 
 
 def generated_actions(n: int) -> list[np.ndarray]:
@@ -216,45 +111,263 @@ def generated_actions(n: int) -> list[np.ndarray]:
     return [a for i, s in enumerate(SENTENCES) for a in model.generate(s, n, seed=i)]
 
 
+def reference_tree(commit: str) -> Path:
+    """This repository's tree at ``commit``, unpacked once (git archive) into /tmp."""
+    full = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", commit], check=True,
+                          capture_output=True, text=True).stdout.strip()
+    root = Path(f"/tmp/t2a-ref-{full}")
+    if not (root / "src").is_dir():
+        root.mkdir(parents=True, exist_ok=True)
+        archive = subprocess.run(["git", "-C", str(REPO), "archive", full], check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(root)], input=archive, check=True)
+    return root
+
+
+class Worker:
+    """A retargeter of one source tree in its own process (bench/retarget_worker.py)."""
+
+    def __init__(self, tree: Path):
+        env = {**os.environ, "PYTHONPATH": str(tree / "src")}
+        self.p = subprocess.Popen([sys.executable, str(REPO / "bench" / "retarget_worker.py")], env=env,
+                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        self.limits = pickle.load(self.p.stdout)
+
+    def retarget(self, poses: np.ndarray, start=None) -> dict:
+        pickle.dump((np.asarray(poses), start), self.p.stdin)
+        self.p.stdin.flush()
+        return pickle.load(self.p.stdout)
+
+    def close(self) -> None:
+        self.p.stdin.close()
+        self.p.wait(timeout=30)
+
+
+def cpu_name() -> str:
+    out = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
+    return next((ln.split(":", 1)[1].strip() for ln in out.splitlines() if ln.startswith("Model name")), "unknown")
+
+
+def dense_excess(t: np.ndarray, q: np.ndarray, v: np.ndarray, vmax, amax, step: float = 1e-3) -> tuple[float, float]:
+    """Largest |velocity| / vmax and |acceleration| / amax of the Hermite curve sampled every ``step`` s,
+    segment by segment as the simulator's executor interpolates it (baxter_sim.executor.Plan.sample)."""
+    ts = np.arange(0.0, t[-1], step)
+    k = np.clip(np.searchsorted(t, ts, side="right") - 1, 0, len(t) - 2)
+    h = (t[k + 1] - t[k])[:, None]
+    s = ((ts - t[k]) / h[:, 0])[:, None]
+    vel, acc = hermite_rates(q[k], q[k + 1], v[k], v[k + 1], h, s)
+    return float(np.max(np.abs(vel) / vmax)), float(np.max(np.abs(acc) / amax))
+
+
+class Toppra:
+    """TOPP-RA's duration on a path (see the module docstring), or None without toppra."""
+
+    def __init__(self, vmax, amax, dt: float):
+        try:
+            import toppra as ta
+            import toppra.algorithm as algo
+            import toppra.constraint as con
+        except ImportError:
+            self.ok = False
+            return
+        import logging
+
+        logging.getLogger("toppra").setLevel(logging.ERROR)
+        self.ok, self.ta, self.algo, self.con, self.dt = True, ta, algo, con, dt
+        self.vlim, self.alim, self.vmax, self.amax = np.stack([-vmax, vmax], 1), np.stack([-amax, amax], 1), vmax, amax
+
+        class Capped(con.JointVelocityConstraint):  # and ds/dt <= 1: x = (ds/dt)^2 <= 1
+            def compute_constraint_params(self, path, gridpoints):
+                out = list(super().compute_constraint_params(path, gridpoints))
+                out[-1][:, 1] = np.minimum(out[-1][:, 1], 1.0)
+                return tuple(out)
+
+        self.Capped = Capped
+
+    def slowdowns(self, q: np.ndarray) -> tuple[float, float, float]:
+        """(uncapped, capped, capped and stretched to hold the limits every 1 ms) duration / nominal."""
+        n = len(q)
+        ss = np.arange(n) * self.dt
+        path = self.ta.SplineInterpolator(ss, q)
+        grid = np.linspace(0.0, ss[-1], 4 * (n - 1) + 1)
+        out = []
+        for vcon in (self.con.JointVelocityConstraint(self.vlim), self.Capped(self.vlim)):
+            inst = self.algo.TOPPRA([vcon, self.con.JointAccelerationConstraint(self.alim)], path, gridpoints=grid)
+            jnt = inst.compute_trajectory(0, 0)
+            out.append(jnt)
+        if any(j is None for j in out):
+            return np.nan, np.nan, np.nan
+        jc = out[1]
+        ts = np.arange(0.0, jc.duration, 1e-3)
+        f = max(1.0, np.max(np.abs(jc(ts, 1)) / self.vmax), np.sqrt(np.max(np.abs(jc(ts, 2)) / self.amax)))
+        return out[0].duration / ss[-1], jc.duration / ss[-1], f * jc.duration / ss[-1]
+
+
+class Tally:
+    """The figures of one retargeter on one set of actions, measured here on the trajectories it returns."""
+
+    def __init__(self, rt: Retargeter, col: SelfCollision, limits: dict):
+        self.rt, self.col, self.lim = rt, col, limits
+        self.exceeded = {"position": 0, "peaks": 0, "1 ms": 0, "any": 0}
+        self.frames = self.colliding = self.repaired = self.rest_knots = 0
+        self.path_contact_samples = self.path_contact_traj = self.path_samples = 0
+        self.cos, self.slow, self.ms, self.paths, self.worst = [], [], [], [], []
+        self.frozen = 0
+
+    def add(self, action: np.ndarray, r: dict) -> None:
+        rt, col, lim = self.rt, self.col, self.lim
+        self.ms.append(r["ms"])
+        q, v, t = r["positions"], r["velocities"], r["times"]
+        vmax, amax = lim["max_velocity"], lim["max_acceleration"]
+        vp, ap = segment_peaks(q, v, np.diff(t))
+        _, qs, _, _ = hermite_sample(t, q, v, per_segment=20)
+        wv, wa = dense_excess(t, q, v, vmax, amax)
+        self.worst.append(max(wv, wa))
+        bad = {"position": bool(np.any(qs < lim["lower"] - TOL) or np.any(qs > lim["upper"] + TOL)),
+               "peaks": bool(np.any(vp > vmax * (1 + TOL)) or np.any(ap > amax * (1 + TOL))),
+               "1 ms": wv > 1 + TOL or wa > 1 + TOL}
+        bad["any"] = not (np.all(np.isfinite(q)) and np.all(np.diff(t) > 0)) or any(bad.values())
+        for k, b in bad.items():
+            self.exceeded[k] += b
+        bones = human_bones(action)
+        links = np.stack([rt.ik.link_directions(x) for x in q])
+        self.cos.extend((links * bones).sum(-1).ravel())
+        self.frames += len(q)
+        self.colliding += sum(col.in_collision_exhaustive(rt.ik.full_q(x)) for x in q)
+        self.frozen += bool(np.any((swing(bones) > 30.0) & (swing(links) < 10.0)))
+        _, qd, _, _ = hermite_sample(t, q, v, per_segment=10)
+        hits = sum(col.in_collision(rt.ik.full_q(x), margin=0.0) for x in qd)
+        self.path_contact_samples += hits
+        self.path_contact_traj += hits > 0
+        self.path_samples += len(qd)
+        self.rest_knots += len(r["rest_knots"])
+        self.repaired += len(r["repaired_frames"])
+        self.slow.append(r["slowdown"])
+        self.paths.append(q)
+
+    def figures(self) -> dict:
+        cos = np.array(self.cos)
+        return {
+            "actions": len(self.slow), "frames": self.frames, "trajectories_exceeding_limits": dict(self.exceeded),
+            "largest_1ms_limit_ratio": float(max(self.worst)),
+            "frames_repaired": self.repaired, "frames_in_collision": int(self.colliding),
+            "frames_brought_to_rest": int(self.rest_knots),
+            "path_samples_in_contact": int(self.path_contact_samples), "path_samples": int(self.path_samples),
+            "trajectories_with_path_contact": int(self.path_contact_traj), "frozen_actions": int(self.frozen),
+            "cosine_mean": float(cos.mean()), "cosine_p10": float(np.percentile(cos, 10)),
+            "slowdown_p50": float(np.median(self.slow)), "slowdown_p90": float(np.percentile(self.slow, 90)),
+            "retarget_ms_p50": float(np.median(self.ms)), "retarget_ms_p95": float(np.percentile(self.ms, 95)),
+        }
+
+
+def rows(f: dict, ref: dict) -> list[tuple[str, str]]:
+    ex = f["trajectories_exceeding_limits"]
+    return [
+        ("actions / frames", f"{f['actions']} / {f['frames']}"),
+        ("cosine mean / p10", f"{f['cosine_mean']:.4f} / {f['cosine_p10']:.4f}"),
+        ("frozen (bone > 30 deg, link < 10 deg)", str(f["frozen_actions"])),
+        ("exceeding pos / peaks / 1 ms / any", "{position} / {peaks} / {1 ms} / {any}".format(**ex)),
+        ("largest limit ratio, 1 ms samples", f"{f['largest_1ms_limit_ratio']:.6f}"),
+        ("frames in collision (coal, every pair)", str(f["frames_in_collision"])),
+        ("executed path: samples in contact (trajs)",
+         f"{f['path_samples_in_contact']} ({f['trajectories_with_path_contact']})"),
+        ("frames repaired / brought to rest", f"{f['frames_repaired']} / {f['frames_brought_to_rest']}"),
+        ("slow-down p50 / p90", f"{f['slowdown_p50']:.3f} / {f['slowdown_p90']:.3f}"),
+        ("retarget ms p50 / p95", f"{f['retarget_ms_p50']:.2f} / {f['retarget_ms_p95']:.2f}"),
+        ("retarget ms p50 / reference's", f"{f['retarget_ms_p50'] / ref['retarget_ms_p50']:.2f}"),
+    ]
+
+
+def print_side_by_side(title: str, figs: dict[str, dict]) -> None:
+    ref = next(iter(figs.values()))
+    table = {n: rows(f, ref) for n, f in figs.items()}
+    first = next(iter(table.values()))
+    w0 = max(len(k) for k, _ in first)
+    w = {n: max(len(n), max(len(v) for _, v in t)) for n, t in table.items()}
+    print(f"\n== {title}")
+    print(f"{'':<{w0}}  " + "  ".join(f"{n:>{w[n]}}" for n in table))
+    for i, (k, _) in enumerate(first):
+        print(f"{k:<{w0}}  " + "  ".join(f"{t[i][1]:>{w[n]}}" for n, t in table.items()))
+
+
+def same_paths_table(tallies: dict[str, Tally], topp: Toppra, lim: dict) -> dict:
+    """Slow-down p50 of this tree's time scalings and of TOPP-RA on each retargeter's paths."""
+    out = {}
+    bounds = (lim["lower"], lim["upper"])
+    for name, tally in tallies.items():
+        paths = [q for q in tally.paths if len(q) > 2]
+        row = {}
+        for method in TIME_SCALINGS:
+            row[method] = float(np.median([time_scale(q, lim["frame_dt"], lim["max_velocity"], lim["max_acceleration"],
+                                                      method, bounds=bounds)[0].sum() / (lim["frame_dt"] * (len(q) - 1))
+                                           for q in paths]))
+        if topp.ok:
+            tp = np.array([topp.slowdowns(q) for q in paths])
+            for i, k in enumerate(("TOPP-RA", "TOPP-RA capped", "TOPP-RA capped, 1 ms")):
+                row[k] = float(np.nanmedian(tp[:, i]))
+            row["optimal / TOPP-RA capped"] = row["optimal"] / row["TOPP-RA capped"]
+            row["optimal / TOPP-RA"] = row["optimal"] / row["TOPP-RA"]
+        out[name] = row
+    print("slow-down p50 on the same paths (each retargeter's frames; this tree's time scalings" +
+          ("" if topp.ok else "; toppra not installed: pip install toppra==0.6.10") + "):")
+    for name, row in out.items():
+        print(f"  {name:>14} paths: " + ", ".join(f"{k} {v:.3f}" for k, v in row.items()))
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", default=os.environ.get("T2A_DATA"), help="dataset folder (default $T2A_DATA)")
+    ap.add_argument("--sets", default="clips,generated,hard", help="comma-separated: clips, generated, hard")
     ap.add_argument("--limit", type=int, default=0, help="only the first N clips (0: all)")
-    ap.add_argument("--every", type=int, default=1, help="every N-th clip")
-    ap.add_argument("--generated", type=int, default=0, help="also N generated samples of each of 20 sentences")
-    ap.add_argument("--compare-time-scaling", action="store_true")
-    ap.add_argument("--no-blends", action="store_true", help="skip the blends from the previous action's end")
+    ap.add_argument("--every", "--subset", type=int, default=1, help="every N-th clip (a quick run)")
+    ap.add_argument("--generated", type=int, default=5, help="N generated samples of each of 20 sentences")
+    ap.add_argument("--ref", default=REFERENCE, help="the reference commit")
+    ap.add_argument("--no-toppra", action="store_true", help="skip TOPP-RA on the same paths")
     ap.add_argument("--json", help="write the figures to this file")
     a = ap.parse_args(argv)
     if not a.data:
         ap.error("give --data or set T2A_DATA")
     from t2a_model.data import load_dataset
 
-    clips = load_dataset(a.data).clips
-    if a.limit:
-        clips = clips[: a.limit]
-    sets = {f"dataset clips (every {a.every})": [c.action for c in clips[:: a.every]]}
-    if a.generated:
-        sets[f"generated ({len(SENTENCES)} sentences x {a.generated})"] = generated_actions(a.generated)
+    all_clips = load_dataset(a.data).clips
+    clips = all_clips[: a.limit] if a.limit else all_clips
     robot = load_baxter(with_collision=True)
-    rts = {"per-frame (before)": Retargeter(robot, RetargetConfig.per_frame()), "new": Retargeter(robot, RetargetConfig())}
+    rt = Retargeter(robot)  # this tree's kinematics and checks, for measuring
+    names = {f"ref {a.ref}": reference_tree(a.ref), "this tree": REPO}
+    workers = {n: Worker(tree) for n, tree in names.items()}
+    lim = next(iter(workers.values())).limits
+    sets = {}
+    for s in a.sets.split(","):
+        if s == "clips":
+            sets[f"dataset clips (every {a.every})"] = [c.action for c in clips[:: a.every]]
+        elif s == "generated":
+            sets[f"generated ({len(SENTENCES)} sentences x {a.generated})"] = generated_actions(a.generated)
+        elif s == "hard":
+            hard = hard_set(all_clips, rt.ik, rt.collision)
+            print("hard clips: " + " ".join(c.clip_id for c in hard))
+            sets[f"hard clips ({len(hard)})"] = [c.action for c in hard]
+        else:
+            ap.error(f"unknown set {s!r}")
     # the independent check: coal on every pair, on the meshes as Pinocchio loads them (OBBRSS)
-    col = SelfCollision(robot, next(iter(rts.values())).collision.margin, obb_meshes=False)
-    res = {}
-    t_all = time.perf_counter()
+    col = SelfCollision(robot, rt.collision.margin, obb_meshes=False)
+    topp = Toppra(lim["max_velocity"], lim["max_acceleration"], lim["frame_dt"]) if not a.no_toppra else None
+    print(f"CPU: {cpu_name()}; reference {a.ref} ({names[f'ref {a.ref}']}) and this tree ({REPO}), interleaved")
+    for w in workers.values():
+        w.retarget(next(iter(sets.values()))[0])  # warm-up (numba, caches)
+    res, t_all = {}, time.perf_counter()
     for title, actions in sets.items():
-        tallies = {name: Tally(rt, col) for name, rt in rts.items()}
+        tallies = {n: Tally(rt, col, w.limits) for n, w in workers.items()}
         for act in actions:  # interleaved: both retargeters see the same machine load
-            for t in tallies.values():
-                t.add(act, blend=not a.no_blends)
-        figs = {name: t.figures() for name, t in tallies.items()}
-        print_side_by_side(title, list(figs), list(figs.values()))
+            for n, w in workers.items():
+                tallies[n].add(act, w.retarget(act))
+        figs = {n: t.figures() for n, t in tallies.items()}
+        print_side_by_side(title, figs)
         res[title] = figs
-        if a.compare_time_scaling:
-            ts = time_scaling_table(rts, actions)
-            print("slow-down p50 by time scaling: " + ", ".join(f"{k} {v:.2f}" for k, v in ts.items()))
-            res[title]["time_scaling_slowdown_p50"] = ts
-    print(f"\nelapsed {time.perf_counter() - t_all:.0f} s")
+        if topp is not None:
+            res[title]["same_paths_slowdown_p50"] = same_paths_table(tallies, topp, lim)
+    for w in workers.values():
+        w.close()
+    print(f"\nelapsed {time.perf_counter() - t_all:.0f} s; CPU: {cpu_name()}")
     if a.json:
         with open(a.json, "w") as f:
             json.dump(res, f, indent=2)

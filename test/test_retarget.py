@@ -207,9 +207,9 @@ def test_paths_between_frames_are_collision_free(rt, real_data):
 
 #: dataset clips (load order) whose timed curve touched the body between two collision-free
 #: frames, with collision-free straight paths, without the curve check (found by full scans):
-#: with the per-frame retargeter (before issue 11), and with the smoothed paths, whose contact
-#: (clip 1900, between s = 0.3 and 0.45 of a segment) also passed a check at s = 1/4, 1/2, 3/4 only
-CURVE_CONTACT_CLIPS = {"per-frame": (86, 173, 437), "smoothed": (1900,)}
+#: with the per-frame retargeter (before issue 11), and with the smoothed paths and the default
+#: (near time-optimal) timing, whose spline curves leave the straight paths more than PCHIP's did
+CURVE_CONTACT_CLIPS = {"per-frame": (86, 173, 437), "smoothed": (172,)}
 
 
 @pytest.mark.parametrize("paths", list(CURVE_CONTACT_CLIPS))
