@@ -107,10 +107,8 @@ from baxter_sim.robot import ARM_JOINTS, ARMS, Baxter, load_baxter
 from baxter_sim.timescale import scale_segments
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from measure_retarget_dataset import swing  # noqa: E402
+from measure_retarget_dataset import boneik_raw, hard_set, swing  # noqa: E402
 
-#: the clips that the old per-frame retargeter froze or that collide in many frames
-HARD_CLIPS = ("0003", "1139", "2167", "1830", "0678", "0684")
 FRAME_DT = 0.1  #: s, nominal
 
 
@@ -311,16 +309,6 @@ def smooth(rt: Retargeter, q: np.ndarray) -> np.ndarray:
     return rt.ik.smooth_path(q, wa, wv)
 
 
-def boneik_raw(ik: BoneIK, poses: np.ndarray) -> np.ndarray:
-    """Per-frame BoneIK, warm-started, no smoothing or repair (FrameRepair.solve's first loop, baxter_sim.frames)."""
-    bones = human_bones(poses)
-    q = np.empty((len(bones), len(ARM_JOINTS)))
-    seed = None
-    for k, b in enumerate(bones):
-        q[k] = seed = ik.solve(b, seed)
-    return q
-
-
 class Tally:
     """Figures of one method over a clip set (paths (T, 14) in ARM_JOINTS order)."""
 
@@ -452,23 +440,6 @@ def conclusion(res: dict) -> str:
                f"but the fastest pink column takes {fastest:.0f} ms per clip (p50), so in this form pink does not "
                "fit the 10 ms budget." if fastest > TARGETS["ms_p50"] else
                f"the fastest pink column takes {fastest:.1f} ms per clip (p50)."))
-
-
-def hard_set(clips, ik: BoneIK, col: SelfCollision, every: int, extra: int, min_frames: int) -> list:
-    """The named hard clips plus the ``extra`` clips of every ``every``-th whose raw BoneIK collides most."""
-    by_id = {c.clip_id: c for c in clips}
-    named = [by_id[i] for i in HARD_CLIPS if i in by_id]
-    counts = []
-    for c in clips[::every]:
-        if c.clip_id in HARD_CLIPS:
-            continue
-        n = sum(col.in_collision(ik.full_q(x)) for x in boneik_raw(ik, c.action))
-        if n >= min_frames:
-            counts.append((n, c.clip_id, c))
-    counts.sort(key=lambda t: (-t[0], t[1]))
-    print(f"hard set: {len(named)} named clips + {min(extra, len(counts))} of {len(counts)} clips (every {every}-th) "
-          f"whose raw BoneIK collides in >= {min_frames} frames")
-    return named + [c for _, _, c in counts[:extra]]
 
 
 def main(argv=None) -> int:
