@@ -39,9 +39,9 @@ def main() -> int:
         ms = (time.perf_counter() - t0) * 1e3
         tr = r.trajectory
         pickle.dump({"ms": ms, "positions": tr.positions, "velocities": tr.velocities, "times": tr.times,
-                     "slowdown": r.slowdown, "rest_knots": list(r.rest_knots), "repaired_frames": list(r.repaired_frames),
-                     "frame_offset": r.frame_offset, "blend_route": getattr(r.blend_route, "value", str(r.blend_route))},
-                    proto)
+                     "slowdown": r.slowdown, "rest_knots": list(r.rest_knots),
+                     "repaired_frames": list(r.repaired_frames), "frame_offset": r.frame_offset,
+                     "blend_route": getattr(r.blend_route, "value", str(r.blend_route))}, proto)
         proto.flush()
 
 

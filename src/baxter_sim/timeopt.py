@@ -11,14 +11,15 @@ duration only, so:
 * :func:`_segment_hmin` gives the shortest duration of one segment for given end speeds, from the
   exact conditions: the acceleration is linear along a segment, so ``|a| <= amax`` at both ends
   is ``|6 dq u^2 - b u| <= amax`` with ``u = 1/h`` (closed-form roots; the feasible ``u`` are up to
-  two intervals per joint), and the velocity at 7 interior points is linear in ``u``;
+  two intervals per joint), and the velocity's bound is where a ratio of quadratics in the
+  fraction s of the segment is least (:func:`_velocity_bound`, closed form);
 * :func:`_speeds` chooses the path speeds by dynamic programming over ``levels`` speeds per knot
   (then once more on a finer range around the choice), minimising the total duration: TOPP's
   problem, posed on the Hermite segments that are executed rather than on a grid.
 
 Afterwards the exact segment peaks (:func:`~baxter_sim.timescale.segment_peaks`) are checked;
-a segment over a limit (the velocity between the 7 points) is lengthened alone until it holds,
-and a last uniform factor (homogeneous: ``h f``, ``v / f``) covers rounding, so the limits hold
+a segment over a limit (rounding) is lengthened alone until it holds, and a last uniform factor
+(homogeneous: ``h f``, ``v / f``, the same curve in space) is a safety net, so the limits hold
 exactly on the executed curve. Tangents whose curve would leave the position limits (the
 spline overshoots a knot at a limit) are set to 0 for that joint and the speeds chosen again:
 a segment with zero end velocities stays between its knots.
@@ -40,7 +41,6 @@ from .timescale import TIME_SCALINGS as _HEURISTIC, scale_segments, segment_peak
 #: the values of ``RetargetConfig.time_scaling``: "optimal" (:func:`optimal_segments`) or a method of
 #: :func:`~baxter_sim.timescale.scale_segments`
 TIME_SCALINGS = ("optimal", *_HEURISTIC)
-
 
 
 def spline_tangents(q: np.ndarray, dt: float) -> np.ndarray:
@@ -81,8 +81,9 @@ def _accel_roots(p, b, a, gaps, ng):
 @numba.njit(cache=True)
 def _velocity_bound(d, w0, w1, vmax):
     """The largest u = 1/h with |velocity| <= vmax all along the segment over ``d`` rad with end velocities
-    ``w0``, ``w1`` (|w| < vmax, so that g grows without bound at both ends). The velocity at s is 6 s (1 - s) d u + c(s), c quadratic, so the bound is
-    the least over s of g(s) = (vmax - sign(d) c(s)) / (6 s (1 - s) |d|): where g' = 0, a quadratic in s."""
+    ``w0``, ``w1`` (|w| < vmax, so that g below grows without bound at both ends). The velocity at s is
+    6 s (1 - s) d u + c(s), c quadratic, so the bound is the least over s of
+    g(s) = (vmax - sign(d) c(s)) / (6 s (1 - s) |d|): where g' = 0, a quadratic in s."""
     if abs(d) < 1e-15:
         return np.inf
     sg = 1.0 if d > 0 else -1.0
@@ -231,6 +232,8 @@ def optimal_segments(q: np.ndarray, dt: float, vmax: np.ndarray, amax: np.ndarra
     than ``dt / max_speedup`` and no knot faster than that times the person's speed.
     Same return as :func:`~baxter_sim.timescale.scale_segments`.
     """
+    if not max_speedup > 0:
+        raise ValueError(f"max_speedup must be > 0, got {max_speedup}")
     q = np.ascontiguousarray(q, dtype=float)
     n = len(q)
     if n < 2:
@@ -243,7 +246,7 @@ def optimal_segments(q: np.ndarray, dt: float, vmax: np.ndarray, amax: np.ndarra
         m[:-1][bad] = 0.0
         m[1:][bad] = 0.0
     passes = 0
-    for passes in range(1, n + 1):
+    for passes in range(1, n * q.shape[1] + 2):  # each pass zeroes a tangent, and zero tangents cannot overshoot
         top = np.full(n, float(max_speedup))
         with np.errstate(divide="ignore"):  # knots strictly below the limit (see _velocity_bound)
             top = np.minimum(top, np.min(vmax * (1.0 - 1e-8) / np.abs(m), axis=1))
