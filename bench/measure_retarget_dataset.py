@@ -28,7 +28,8 @@ configuration):
   joint velocity and acceleration constraints (the same limits), 4 grid points a segment, rest to rest;
   "capped" adds ds/dt <= 1 (no faster than 10 frames/s), and "capped, 1 ms" is that duration stretched
   until its own output holds the limits sampled every 1 ms (TOPP-RA holds them at its grid points only).
-  Beside it, this tree's time scalings on the same paths (without the curve check's rest knots).
+  Beside it, this tree's time scalings on the same paths (without the curve check's rest knots), and their
+  time a path; "optimal uncapped" lets segments run down to a tenth of the frame time, as TOPP-RA uncapped.
 * time per action (ms) of ``Retargeter.retarget_with_info``: p50, p95 and the ratio to the reference.
 """
 
@@ -49,7 +50,7 @@ from baxter_sim.collision import SelfCollision
 from baxter_sim.ik import BoneIK
 from baxter_sim.retarget import Retargeter, human_bones
 from baxter_sim.robot import ARM_JOINTS, load_baxter
-from baxter_sim.timeopt import TIME_SCALINGS, time_scale
+from baxter_sim.timeopt import TIME_SCALINGS, optimal_segments, time_scale
 from baxter_sim.timescale import hermite_rates, hermite_sample, segment_peaks
 
 TOL = 1e-6
@@ -291,26 +292,36 @@ def print_side_by_side(title: str, figs: dict[str, dict]) -> None:
 
 def same_paths_table(tallies: dict[str, Tally], topp: Toppra, lim: dict) -> dict:
     """Slow-down p50 of this tree's time scalings and of TOPP-RA on each retargeter's paths."""
-    out = {}
+    out, ms_p50 = {}, {}
     bounds = (lim["lower"], lim["upper"])
     for name, tally in tallies.items():
         paths = [q for q in tally.paths if len(q) > 2]
         row = {}
         for method in TIME_SCALINGS:
-            row[method] = float(np.median([time_scale(q, lim["frame_dt"], lim["max_velocity"], lim["max_acceleration"],
-                                                      method, bounds=bounds)[0].sum() / (lim["frame_dt"] * (len(q) - 1))
-                                           for q in paths]))
+            slow, ms = [], []
+            for q in paths:
+                t0 = time.perf_counter()
+                h = time_scale(q, lim["frame_dt"], lim["max_velocity"], lim["max_acceleration"], method, bounds=bounds)[0]
+                ms.append((time.perf_counter() - t0) * 1e3)
+                slow.append(h.sum() / (lim["frame_dt"] * (len(q) - 1)))
+            row[method], ms_p50[method] = float(np.median(slow)), float(np.median(ms))
+        # the same without the cap at the person's speed (segments down to a tenth of the frame time)
+        row["optimal uncapped"] = float(np.median([
+            optimal_segments(q, lim["frame_dt"], lim["max_velocity"], lim["max_acceleration"], bounds=bounds,
+                             max_speedup=10.0)[0].sum() / (lim["frame_dt"] * (len(q) - 1)) for q in paths]))
         if topp.ok:
             tp = np.array([topp.slowdowns(q) for q in paths])
             for i, k in enumerate(("TOPP-RA", "TOPP-RA capped", "TOPP-RA capped, 1 ms")):
                 row[k] = float(np.nanmedian(tp[:, i]))
             row["optimal / TOPP-RA capped"] = row["optimal"] / row["TOPP-RA capped"]
             row["optimal / TOPP-RA"] = row["optimal"] / row["TOPP-RA"]
+            row["optimal uncapped / TOPP-RA"] = row["optimal uncapped"] / row["TOPP-RA"]
         out[name] = row
     print("slow-down p50 on the same paths (each retargeter's frames; this tree's time scalings" +
           ("" if topp.ok else "; toppra not installed: pip install toppra==0.6.10") + "):")
     for name, row in out.items():
         print(f"  {name:>14} paths: " + ", ".join(f"{k} {v:.3f}" for k, v in row.items()))
+    print("  time scaling ms p50 a path (the last paths): " + ", ".join(f"{k} {v:.2f}" for k, v in ms_p50.items()))
     return out
 
 
