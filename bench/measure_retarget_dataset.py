@@ -29,7 +29,8 @@ configuration):
   "capped" adds ds/dt <= 1 (no faster than 10 frames/s), and "capped, 1 ms" is that duration stretched
   until its own output holds the limits sampled every 1 ms (TOPP-RA holds them at its grid points only).
   Beside it, this tree's time scalings on the same paths (without the curve check's rest knots), and their
-  time a path; "optimal uncapped" lets segments run down to a tenth of the frame time, as TOPP-RA uncapped.
+  time a path; "optimal uncapped" lets segments run down to a tenth of the frame time, as TOPP-RA uncapped
+  (with 3 finer passes of its choice of speeds, as the wider speed range needs).
 * time per action (ms) of ``Retargeter.retarget_with_info``: p50, p95 and the ratio to the reference.
 """
 
@@ -308,7 +309,7 @@ def same_paths_table(tallies: dict[str, Tally], topp: Toppra, lim: dict) -> dict
         # the same without the cap at the person's speed (segments down to a tenth of the frame time)
         row["optimal uncapped"] = float(np.median([
             optimal_segments(q, lim["frame_dt"], lim["max_velocity"], lim["max_acceleration"], bounds=bounds,
-                             max_speedup=10.0)[0].sum() / (lim["frame_dt"] * (len(q) - 1)) for q in paths]))
+                             max_speedup=10.0, refine=3)[0].sum() / (lim["frame_dt"] * (len(q) - 1)) for q in paths]))
         if topp.ok:
             tp = np.array([topp.slowdowns(q) for q in paths])
             for i, k in enumerate(("TOPP-RA", "TOPP-RA capped", "TOPP-RA capped, 1 ms")):
