@@ -155,8 +155,6 @@ class RetargetConfig:
                       "repair": RepairConfig(clear_bends=(), repair_one_arm=False, stuck_step=0.0), **kw})
 
 
-
-
 def human_bones(poses: np.ndarray) -> np.ndarray:
     """Unit upper-arm and forearm directions (T, 2 arms [right, left], 2 bones, 3)."""
     rows = normalize_pose(np.asarray(poses, dtype=np.float64)).reshape(-1, 8, 3)
