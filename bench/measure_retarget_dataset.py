@@ -1,7 +1,7 @@
 """Retarget Text2Action dataset clips and generated actions: a reference commit beside the working tree.
 
     python bench/measure_retarget_dataset.py --data DIR [--sets clips,generated,hard] [--every N | --limit N]
-        [--generated N] [--ref 2cc7bb7] [--no-toppra] [--json out.json]
+        [--generated N] [--ref 2cc7bb7] [--no-toppra] [--blends] [--json out.json]
 
 Two retargeters, each ``Retargeter()`` with its defaults, each in a process of its own
 (``bench/retarget_worker.py``): the reference commit (``--ref``, its tree unpacked with ``git archive`` into
@@ -32,6 +32,9 @@ configuration):
   time a path; "optimal uncapped" lets segments run down to a tenth of the frame time, as TOPP-RA uncapped
   (with 3 finer passes of its choice of speeds, as the wider speed range needs).
 * time per action (ms) of ``Retargeter.retarget_with_info``: p50, p95 and the ratio to the reference.
+* with ``--blends``, each action also from the previous action's last frame (a robot going on from one
+  action to the next): the blend's route (each tree's names), its duration and contact along it (margin 0);
+  ``bench/bench_blend.py`` measures the blends themselves.
 """
 
 from __future__ import annotations
@@ -214,6 +217,18 @@ class Tally:
         self.path_contact_samples = self.path_contact_traj = self.path_samples = 0
         self.cos, self.slow, self.ms, self.paths, self.worst = [], [], [], [], []
         self.frozen = 0
+        self.routes: dict[str, int] = {}
+        self.blend_s, self.blend_contact = [], 0
+
+    def add_blend(self, r: dict) -> None:
+        """A retargeting with the previous action's end as start: its lead-in to frame 0."""
+        off, t = r["frame_offset"], r["times"]
+        self.routes[r["blend_route"]] = self.routes.get(r["blend_route"], 0) + 1
+        self.blend_s.append(float(t[off]))
+        if off > 0:
+            _, qb, _, _ = hermite_sample(t[: off + 1], r["positions"][: off + 1], r["velocities"][: off + 1],
+                                         per_segment=10)
+            self.blend_contact += any(self.col.in_collision(self.rt.ik.full_q(x), margin=0.0) for x in qb)
 
     def add(self, action: np.ndarray, r: dict) -> None:
         rt, col, lim = self.rt, self.col, self.lim
@@ -258,6 +273,9 @@ class Tally:
             "cosine_mean": float(cos.mean()), "cosine_p10": float(np.percentile(cos, 10)),
             "slowdown_p50": float(np.median(self.slow)), "slowdown_p90": float(np.percentile(self.slow, 90)),
             "retarget_ms_p50": float(np.median(self.ms)), "retarget_ms_p95": float(np.percentile(self.ms, 95)),
+            "blend_routes": dict(self.routes), "blends_with_contact": int(self.blend_contact),
+            "blend_s_p50": float(np.median(self.blend_s)) if self.blend_s else 0.0,
+            "blend_s_p90": float(np.percentile(self.blend_s, 90)) if self.blend_s else 0.0,
         }
 
 
@@ -276,7 +294,11 @@ def rows(f: dict, ref: dict) -> list[tuple[str, str]]:
         ("slow-down p50 / p90", f"{f['slowdown_p50']:.3f} / {f['slowdown_p90']:.3f}"),
         ("retarget ms p50 / p95", f"{f['retarget_ms_p50']:.2f} / {f['retarget_ms_p95']:.2f}"),
         ("retarget ms p50 / reference's", f"{f['retarget_ms_p50'] / ref['retarget_ms_p50']:.2f}"),
-    ]
+    ] + ([
+        ("blends: with contact", str(f["blends_with_contact"])),
+        ("blend duration p50 / p90 (s)", f"{f['blend_s_p50']:.2f} / {f['blend_s_p90']:.2f}"),
+        ("blend routes", ", ".join(f"{k} {n}" for k, n in sorted(f["blend_routes"].items()))),
+    ] if f["blend_routes"] else [])
 
 
 def print_side_by_side(title: str, figs: dict[str, dict]) -> None:
@@ -302,7 +324,8 @@ def same_paths_table(tallies: dict[str, Tally], topp: Toppra, lim: dict) -> dict
             slow, ms = [], []
             for q in paths:
                 t0 = time.perf_counter()
-                h = time_scale(q, lim["frame_dt"], lim["max_velocity"], lim["max_acceleration"], method, bounds=bounds)[0]
+                h = time_scale(q, lim["frame_dt"], lim["max_velocity"], lim["max_acceleration"], method,
+                               bounds=bounds)[0]
                 ms.append((time.perf_counter() - t0) * 1e3)
                 slow.append(h.sum() / (lim["frame_dt"] * (len(q) - 1)))
             row[method], ms_p50[method] = float(np.median(slow)), float(np.median(ms))
@@ -335,6 +358,7 @@ def main(argv=None) -> int:
     ap.add_argument("--generated", type=int, default=5, help="N generated samples of each of 20 sentences")
     ap.add_argument("--ref", default=REFERENCE, help="the reference commit")
     ap.add_argument("--no-toppra", action="store_true", help="skip TOPP-RA on the same paths")
+    ap.add_argument("--blends", action="store_true", help="also each action from the previous action's end")
     ap.add_argument("--json", help="write the figures to this file")
     a = ap.parse_args(argv)
     if not a.data:
@@ -369,9 +393,14 @@ def main(argv=None) -> int:
     res, t_all = {}, time.perf_counter()
     for title, actions in sets.items():
         tallies = {n: Tally(rt, col, w.limits) for n, w in workers.items()}
+        prev = {n: None for n in workers}
         for act in actions:  # interleaved: both retargeters see the same machine load
             for n, w in workers.items():
-                tallies[n].add(act, w.retarget(act))
+                r = w.retarget(act)
+                tallies[n].add(act, r)
+                if a.blends and prev[n] is not None:
+                    tallies[n].add_blend(w.retarget(act, start=prev[n]))
+                prev[n] = r["positions"][-1]
         figs = {n: t.figures() for n, t in tallies.items()}
         print_side_by_side(title, figs)
         res[title] = figs
