@@ -209,10 +209,10 @@ def test_paths_between_frames_are_collision_free(rt, real_data):
 
 #: dataset clips (load order) whose timed curve touched the body between two collision-free
 #: frames, with collision-free straight paths, without the curve check (found by full scans):
-#: with the per-frame retargeter (no whole-clip smoothing), and with the smoothed paths (the first three of
-#: every 3rd clip, load order, each; a contact of clip 1900 between s = 0.3 and 0.45 of a segment once
-#: passed a check at s = 1/4, 1/2, 3/4 only)
-CURVE_CONTACT_CLIPS = {"per-frame": (93, 177, 243), "smoothed": (177, 846, 1413)}
+#: with the per-frame retargeter (before issue 11), and with the smoothed paths, the collision-aware IK and
+#: the default (near time-optimal) timing, whose spline curves leave the straight paths more than PCHIP's
+#: did (the first three of each in load order)
+CURVE_CONTACT_CLIPS = {"per-frame": (93, 112, 177), "smoothed": (154, 1051, 1385)}
 
 
 @pytest.mark.parametrize("paths", list(CURVE_CONTACT_CLIPS))
