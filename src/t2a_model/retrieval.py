@@ -75,12 +75,13 @@ class ExemplarBank:
         C /= np.maximum(np.linalg.norm(C, axis=1, keepdims=True), 1e-12)
         self._states = (encode, weight, mean, C)
 
-    def similarity(self, sentence: str) -> np.ndarray:
-        """(number of training captions,) the retrieval's similarity of ``sentence`` to each caption."""
+    def similarity(self, sentence: str, state: np.ndarray | None = None) -> np.ndarray:
+        """(number of training captions,) the retrieval's similarity of ``sentence`` to each caption;
+        ``state``: the sentence's state where the caller has it (else it is encoded)."""
         sim = self.lookup.similarity(sentence)
         if self._states is not None:
             encode, weight, mean, C = self._states
-            v = np.asarray(encode([sentence])[0], np.float64) - mean
+            v = np.asarray(encode([sentence])[0] if state is None else state, np.float64) - mean
             sim = sim + weight * (C @ (v / max(np.linalg.norm(v), 1e-12)))
         return sim
 
@@ -96,12 +97,12 @@ class ExemplarBank:
         i = self._caption_index.get(sentence)
         return set() if i is None else set(self._groups_of[i])
 
-    def candidates(self, sentence: str, exclude_groups: Iterable[int] = ()) -> np.ndarray:
-        """Clip indices (``candidates`` of them, best first) of the captions most similar to ``sentence``,
-        leaving out the clips of ``exclude_groups``."""
+    def candidates(self, sentence: str, exclude_groups: Iterable[int] = (), state: np.ndarray | None = None) -> np.ndarray:
+        """Clip indices (``candidates`` of them, best first) of the captions most similar to ``sentence``
+        (its ``state`` as in :meth:`similarity`), leaving out the clips of ``exclude_groups``."""
         skip = sorted(set(exclude_groups))
         out = self.lookup.candidates(sentence, np.flatnonzero(np.isin(self.groups, skip)).tolist() if skip else (),
-                                     similarity=self.similarity(sentence))
+                                     similarity=self.similarity(sentence, state))
         if not len(out):
             raise ValueError(f"no clip left to retrieve for {sentence!r} outside caption groups {skip}")
         return out
@@ -134,6 +135,6 @@ class ExemplarBank:
         return candidates[out]
 
     def exemplars(self, sentence: str, num_samples: int, k: int, rng: np.random.Generator,
-                  exclude_groups: Iterable[int] = ()) -> np.ndarray:
+                  exclude_groups: Iterable[int] = (), state: np.ndarray | None = None) -> np.ndarray:
         """(num_samples, k, T, 24) float32 exemplar clips for ``num_samples`` samples of a sentence."""
-        return self.actions[self.draw(self.candidates(sentence, exclude_groups), num_samples, k, rng)]
+        return self.actions[self.draw(self.candidates(sentence, exclude_groups, state), num_samples, k, rng)]

@@ -114,13 +114,21 @@ class Text2Action:
         else:
             gen = None if seed is None else torch.Generator().manual_seed(int(seed))
             z = sample_z(len(sentences) * num_samples, self.cfg, gen)
+        fast = self._fast is not None and len(sentences) * num_samples <= FAST_MAX_BATCH
+        h = self._fast[0](e) if fast else None  # the encoder once per sentence, its states shared by the samples
         ex = None
         if self.bank is not None:  # exemplars drawn after z, from their own stream of the seed
             rng = np.random.default_rng(None if seed is None else (int(seed), 1))
-            ex = np.concatenate([self.bank.exemplars(s, num_samples, self.cfg.k_exemplars, rng) for s in sentences])
-        if self._fast is not None and len(sentences) * num_samples <= FAST_MAX_BATCH:
-            fast_E, fast_G = self._fast  # the encoder once per sentence, its states shared by the samples
-            x = fast_G(fast_E(e), mask, None if z is None else z.numpy(), reps=num_samples, exemplars=ex)
+            states = None
+            if self.cfg.state_weight:  # the retrieval's sentence states, from the states just computed
+                hs = self._fast[0](e) if h is None else h
+                m = mask[..., None].astype(np.float64)
+                states = (hs * m).sum(1) / np.maximum(m.sum(1), 1)
+            ex = np.concatenate([self.bank.exemplars(s, num_samples, self.cfg.k_exemplars, rng,
+                                                     state=None if states is None else states[i])
+                                 for i, s in enumerate(sentences)])
+        if fast:
+            x = self._fast[1](h, mask, None if z is None else z.numpy(), reps=num_samples, exemplars=ex)
         else:
             e_t = torch.from_numpy(e).to(self.device).repeat_interleave(num_samples, 0)
             m_t = torch.from_numpy(mask).to(self.device).repeat_interleave(num_samples, 0)
