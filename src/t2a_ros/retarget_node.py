@@ -1,7 +1,8 @@
 """The ``t2a_retarget`` node: generated pose sequences to Baxter joint trajectories.
 
 Subscribes ``/t2a/pose_sequence`` (std_msgs/Float32MultiArray, layout in
-:mod:`t2a_ros.convert`) and ``/baxter/joint_states`` (sensor_msgs/JointState); publishes
+:mod:`t2a_ros.convert`) and ``/baxter/joint_states`` (sensor_msgs/JointState; read once a request, from the reader's history, not
+by the executor: :class:`t2a_ros.run.ReadOnDemand`); publishes
 ``/baxter/joint_trajectory`` (trajectory_msgs/JointTrajectory, URDF joint names, zero
 header stamp = start now) starting from the latest joint state, and a ``/t2a/status``
 message per request: stage ``retargeted``, or ``rejected`` with the reason when the
@@ -26,6 +27,8 @@ import math
 import sys
 import time
 
+import numpy as np
+
 from diagnostic_msgs.msg import DiagnosticStatus
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
@@ -36,10 +39,11 @@ from trajectory_msgs.msg import JointTrajectory
 
 from baxter_sim.retarget import (ACCELERATION_LIMIT_RANGE, VELOCITY_SAFETY_RANGE, BlendRoute, RetargetConfig,
                                  Retargeter, check_limits)
+from t2a_model.pose import NUM_BONES, NUM_FRAMES
 from t2a_ros.convert import msg_to_pose_sequence, pose_sequence_request, trajectory_to_msg
 from t2a_ros.interface import (BRIDGE_NODE, JOINT_STATES_LATEST_QOS, JOINT_STATES_TOPIC, POSE_TOPIC, RELIABLE_QOS,
                                REQUEST_READER_QOS, RETARGET_NODE, SENTENCE_WAIT_S, TRAJECTORY_TOPIC)
-from t2a_ros.run import LatestWork, spin_node, subscribes
+from t2a_ros.run import LatestWork, ReadOnDemand, spin_node, subscribes, take_all
 from t2a_ros.status import SentenceBook, StatusReporter, SupersededReports
 
 _DETOUR = ": the straight path from the start collides)"
@@ -85,6 +89,7 @@ class RetargetNode(Node):
             self.get_logger().fatal(f"bad parameter: {exc}")
             raise SystemExit(2)
         self.retargeter = Retargeter(config=cfg)
+        self._warm_up()
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.status = StatusReporter(self)
         self.latest_state: dict[str, float] | None = None  #: the latest joint state with finite positions
@@ -98,8 +103,23 @@ class RetargetNode(Node):
         self.sentences = SentenceBook(self)
         # said before the readers exist, which make the bring-up count the node as up: its log shows it by then
         self.get_logger().info(f"ready: {POSE_TOPIC} -> {TRAJECTORY_TOPIC}")
-        self.create_subscription(JointState, JOINT_STATES_TOPIC, self.on_joint_state, JOINT_STATES_LATEST_QOS)
+        # read once a request, on the retargeting thread (the newest JOINT_STATES_LATEST_QOS.depth states)
+        self.joint_states = self.create_subscription(JointState, JOINT_STATES_TOPIC, self.on_joint_state,
+                                                     JOINT_STATES_LATEST_QOS, callback_group=ReadOnDemand())
         self.create_subscription(Float32MultiArray, POSE_TOPIC, self.on_pose_message, REQUEST_READER_QOS)
+
+    def _warm_up(self) -> None:
+        """One retargeting at start-up, of a random walk of the bones from the rest posture: the first call of
+        each compiled function loads it from numba's cache, and the first request of a bring-up took 2-3x as
+        long as the next ones (bench/bench_latency.py)."""
+        rng = np.random.default_rng(0)
+        v, poses = rng.normal(size=(NUM_BONES, 3)), []
+        for _ in range(NUM_FRAMES):
+            v = v + rng.normal(scale=0.2, size=v.shape)
+            poses.append(np.concatenate([np.zeros(3), (v / np.linalg.norm(v, axis=1, keepdims=True)).ravel()]))
+        t0 = time.perf_counter()
+        self.retargeter.retarget_with_info(np.array(poses), start=self.retargeter.rest_posture)
+        self.get_logger().debug(f"warm-up retargeting in {(time.perf_counter() - t0) * 1e3:.1f} ms")
 
     def on_set_parameters(self, params) -> SetParametersResult:
         values = {p.name: p.value for p in params}
@@ -127,6 +147,8 @@ class RetargetNode(Node):
         self.latest_state, self.bad_state = dict(zip(msg.name, msg.position)), ""
 
     def _start(self):
+        for msg in take_all(self.joint_states):
+            self.on_joint_state(msg)
         state = self.latest_state
         if state is None or any(n not in state for n in self.retargeter.joint_names):
             return None
@@ -150,13 +172,13 @@ class RetargetNode(Node):
     def on_pose_sequence(self, msg: Float32MultiArray) -> None:
         request = pose_sequence_request(msg)
         sentence = self.sentences.sentence(request, wait=SENTENCE_WAIT_S)
-        bad_state = self.bad_state
         try:
             poses = msg_to_pose_sequence(msg)
             start = self._start()
-            t0 = time.perf_counter()
+            bad_state = self.bad_state
+            c0, t0 = time.thread_time(), time.perf_counter()
             res = self.retargeter.retarget_with_info(poses, start=start)
-            ms = (time.perf_counter() - t0) * 1e3
+            ms, cpu_ms = (time.perf_counter() - t0) * 1e3, (time.thread_time() - c0) * 1e3
         except ValueError as exc:
             self.get_logger().error(f"rejected pose sequence: {exc}")
             self.status.report("rejected", f"bad pose sequence: {exc}", reason=str(exc), request=request,
@@ -181,7 +203,7 @@ class RetargetNode(Node):
             sentence=sentence,
             frames=len(poses), points=len(traj), duration_s=f"{traj.duration:.3f}",
             slowdown=f"{res.slowdown:.3f}", repaired_frames=len(res.repaired_frames),
-            blend_route=route.value,
+            blend_route=route.value, retarget_ms=f"{ms:.2f}", retarget_cpu_ms=f"{cpu_ms:.2f}",
         )
         if not self.bridge_running():
             why = f"no {BRIDGE_NODE} node is running (nothing of that name subscribes to {TRAJECTORY_TOPIC})"

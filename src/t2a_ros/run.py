@@ -10,6 +10,7 @@ import threading
 from typing import Callable
 
 import rclpy
+from rclpy.callback_groups import CallbackGroup
 from rclpy.executors import ExternalShutdownException
 
 
@@ -38,6 +39,31 @@ def name_undeclared_parameters(node) -> None:
         return params
 
     node.add_pre_set_parameters_callback(check)
+
+
+class ReadOnDemand(CallbackGroup):
+    """A callback group no executor waits on or runs: its subscriptions keep their newest messages in the
+    reader's history (its QoS depth) until :func:`take_all` reads them. The retarget node reads the 100 Hz
+    joint states so, once a request: taken by the executor, each message woke the executor thread, which then
+    took the GIL from the retargeting thread (about 10% of its time, bench/bench_latency.py)."""
+
+    def can_execute(self, entity) -> bool:
+        return False
+
+    def beginning_execution(self, entity) -> bool:
+        return False
+
+    def ending_execution(self, entity) -> None:
+        pass
+
+
+def take_all(subscription) -> list:
+    """The messages waiting in ``subscription``'s reader (of a :class:`ReadOnDemand` group), oldest first."""
+    out = []
+    with subscription.handle:
+        while (taken := subscription.handle.take_message(subscription.msg_type, subscription.raw)) is not None:
+            out.append(taken[0])
+    return out
 
 
 def subscribes(node, name: str, topic: str) -> bool:
