@@ -53,6 +53,18 @@ SENTENCES = (
     "a man is boxing",
     "a person is waving goodbye",
 )
+#: the path's segments (from the nodes' RECEIVED_KEY / HANDED_KEY status values, time.monotonic() of every
+#: process): name -> (node and value it starts at, node and value it ends at); "sent" is the bench's publish
+SEGMENTS = {
+    "to_language": (("sent", ""), ("t2a_language", "received_mono")),
+    "language": (("t2a_language", "received_mono"), ("t2a_language", "handed_mono")),
+    "to_retarget": (("t2a_language", "handed_mono"), ("t2a_retarget", "received_mono")),
+    "retarget_node": (("t2a_retarget", "received_mono"), ("t2a_retarget", "handed_mono")),
+    "to_bridge": (("t2a_retarget", "handed_mono"), ("baxter_bridge", "received_mono")),
+    "bridge_check": (("baxter_bridge", "received_mono"), ("baxter_bridge", "handed_mono")),
+    "to_motion": (("baxter_bridge", "handed_mono"), ("motion", "")),
+}
+SEED = 1000  #: sentence k of a side is generated with seed SEED + k (a Perform goal's seed)
 TARGET_RATIO = 0.6  #: p50 and p95 of this code / the reference's (issue 23)
 REPO = Path(__file__).resolve().parents[1]
 
@@ -135,6 +147,11 @@ def hold_trajectory(names, positions, seconds: float = 0.4):
     return msg
 
 
+def nanmedian(x) -> float:
+    x = [v for v in x if np.isfinite(v)]
+    return float(np.median(x)) if x else float("nan")
+
+
 def percentile(x, q) -> float:
     x = [v for v in x if np.isfinite(v)]
     return float(np.percentile(np.asarray(x, float), q)) if len(x) else float("nan")
@@ -175,20 +192,30 @@ def run_round(side: str, src: Path, n: int, offset: int, args, domain: int, work
                 return rows, mem, "the robot did not come to rest"
             sentence = SENTENCES[(offset + i) % len(SENTENCES)]
             start = dict(zip(follower.joint_names, follower.last.tolist()))
-            o = follower.send(sentence)
+            o = follower.send(sentence, seed=SEED + offset + i)  # the same draws on both sides (with the action)
             follower.follow(o, args.timeout, until="motion")
             gen_ms = next((float(e.values["generation_ms"]) for e in o.events
                            if e.stage == "generated" and "generation_ms" in e.values), float("nan"))
             ret = next((e for e in o.events if e.stage == "retargeted"), None)
             ret_ms = next((float(m.group(1)) for m in [re.search(r"in ([0-9.]+) ms", ret.message if ret else "")] if m),
                           float("nan"))
+            marks = {"sent": o.t_sent, "motion": o.t_sent + (o.first_motion or float("nan"))}
+            for e in o.events:
+                for key in ("received_mono", "handed_mono"):
+                    if key in e.values:
+                        marks.setdefault(f"{e.node}/{key}", float(e.values[key]))
+            seg = {f"{name}_ms": (marks.get(f"{b[0]}/{b[1]}" if b[1] else b[0], float("nan"))
+                                  - marks.get(f"{a[0]}/{a[1]}" if a[1] else a[0], float("nan"))) * 1e3
+                   for name, (a, b) in SEGMENTS.items()}
+            check = next((e.values.get("check_ms") for e in o.events if e.stage == "executing"), None)
             row = {"side": side, "sentence": sentence, "ok": o.first_motion is not None,
                    "motion_ms": (o.first_motion or float("nan")) * 1e3,
                    **{f"{k}_ms": o.stages.get(k, float("nan")) * 1e3
                       for k in ("accepted", "generated", "retargeted", "executing")},
                    "generation_ms": gen_ms, "retarget_ms": ret_ms,
                    "retarget_cpu_ms": float(ret.values.get("retarget_cpu_ms", "nan")) if ret else float("nan"),
-                   "alone_ms": float("nan"), "alone_cpu_ms": float("nan")}
+                   "alone_ms": float("nan"), "alone_cpu_ms": float("nan"), **seg,
+                   "check_ms": float(check) if check else float("nan")}
             # stop the robot where it is, so the next sentence starts from rest
             if follower.last is not None:
                 idx = [follower.joint_names.index(j) for j in ARM_JOINTS]
@@ -213,7 +240,7 @@ def run_round(side: str, src: Path, n: int, offset: int, args, domain: int, work
 def summary(side: str, rows: list[dict]) -> dict:
     ok = [r for r in rows if r["ok"]]
     lat = [r["motion_ms"] for r in ok]
-    med = {k: float(np.nanmedian([r[f"{k}_ms"] for r in ok])) if ok else float("nan")
+    med = {k: nanmedian([r[f"{k}_ms"] for r in ok])
            for k in ("accepted", "generated", "retargeted", "executing", "generation", "retarget", "retarget_cpu",
                      "alone", "alone_cpu")}
     ratios = [r["retarget_ms"] / r["alone_ms"] for r in ok if np.isfinite(r["retarget_ms"] / r["alone_ms"])]
@@ -226,6 +253,10 @@ def summary(side: str, rows: list[dict]) -> dict:
     print(f"  median work: generation {med['generation']:.1f} ms; retargeting inside the node {med['retarget']:.1f} ms "
           f"(thread CPU {med['retarget_cpu']:.1f}), alone {med['alone']:.1f} ms (CPU {med['alone_cpu']:.1f}); "
           f"inside / alone, median per request: {s['node_alone']:.2f}")
+    if ok and np.isfinite([r["language_ms"] for r in ok]).any():
+        print("  median segments (nodes' timestamps): " + ", ".join(
+            f"{k} {nanmedian([r[f'{k}_ms'] for r in ok]):.1f}" for k in SEGMENTS)
+            + f" ms; the bridge's path check {nanmedian([r['check_ms'] for r in ok]):.1f} ms")
     return s
 
 

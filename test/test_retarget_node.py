@@ -306,8 +306,9 @@ def test_idle_node_beside_100_hz_joint_states_uses_little_cpu(node_io):
 
 
 def test_a_non_finite_joint_state_is_not_planned_from_the_last_good_one_is(node_io):
-    """A spoofed joint state with a NaN: the next request is planned from the last good state, and the status
-    says so (it used to be rejected as "bad pose sequence: start configuration has non-finite values")."""
+    """A spoofed joint state with a NaN: the next request is planned from the last good state (the node reads the
+    states once a request, from its reader's history of the newest 5), and the status says so (it used to be
+    rejected as "bad pose sequence: start configuration has non-finite values")."""
     from sensor_msgs.msg import JointState
 
     node, proc, pose_pub, state_pub, got = node_io
@@ -319,9 +320,14 @@ def test_a_non_finite_joint_state_is_not_planned_from_the_last_good_one_is(node_
         for _ in range(3):
             state_pub.publish(JointState(name=list(ARM_JOINTS), position=q.tolist()))
             spin_until(node, lambda: False, 0.05)
+    t_sent = time.monotonic()
     pose_pub.publish(pose_sequence_to_msg(_poses(8)))
     assert spin_until(node, lambda: got["traj"] and got["status"], 20), proc.output()
     st = got["status"][-1]
     assert st["stage"] == "retargeted", st
     assert "non-finite positions (right_e1): planned from the last good one" in st["_msg"], st
     np.testing.assert_allclose(msg_to_trajectory(got["traj"][-1]).positions[0], good, atol=1e-9)
+    # the latency path's timestamps: this process's clock is the node's (CLOCK_MONOTONIC)
+    from t2a_ros.interface import HANDED_KEY, RECEIVED_KEY
+
+    assert t_sent < float(st[RECEIVED_KEY]) <= float(st[HANDED_KEY]) < time.monotonic(), st

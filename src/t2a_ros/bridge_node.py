@@ -84,7 +84,8 @@ from rclpy.serialization import deserialize_message
 
 from .actions import action_type
 from .convert import MAX_TRAJECTORY_BYTES, trajectory_arrays, trajectory_header, trajectory_request
-from .interface import (BRIDGE_NODE, CLOCK_TOPIC, FOLLOW_JOINT_TRAJECTORY_ACTION, JOINT_STATES_TOPIC,
+from .interface import (BRIDGE_NODE, CLOCK_TOPIC, FOLLOW_JOINT_TRAJECTORY_ACTION, HANDED_KEY, JOINT_STATES_TOPIC,
+                        RECEIVED_KEY,
                         REQUEST_READER_QOS, SENTENCE_WAIT_S, TOPIC_QOS, TRAJECTORY_TOPIC, Outcome)
 from .rostime import seconds, time_msg
 from .run import LatestWork, release_freed_memory, spin_node
@@ -162,6 +163,8 @@ class BridgeNode(Node):
         self._req_lock = threading.Lock()
         self._requests: dict[int, str] = {}
         self._notes: dict[int, str] = {}  #: trajectory id -> what its executing status adds (a stale stamp)
+        #: trajectory id -> its executing status's latency values (RECEIVED_KEY, HANDED_KEY, check_ms)
+        self._times: dict[int, dict] = {}
         self.pub_states = self.create_publisher(JointState, self.JOINT_STATES_TOPIC, TOPIC_QOS[JOINT_STATES_TOPIC])
         self.pub_clock = (self.create_publisher(Clock, self.CLOCK_TOPIC, TOPIC_QOS[CLOCK_TOPIC])
                           if self.sim_time else None)
@@ -240,6 +243,7 @@ class BridgeNode(Node):
         return {"request": request, "sentence": self.sentences.sentence(request, wait=wait)}
 
     def _on_trajectory(self, data: bytes) -> None:
+        received = time.monotonic()
         request = ""
         try:
             request, _, points = trajectory_header(data)
@@ -256,12 +260,13 @@ class BridgeNode(Node):
                 del data
                 release_freed_memory()  # the message's buffers: glibc kept 19 MB of a 4.8 MB message's copies
             return
-        old = self.traj_work.put(msg)
+        old = self.traj_work.put((msg, received))
         if old is not None:
-            request = trajectory_request(old)
+            request = trajectory_request(old[0])
             self.superseded.add(request, self.sentences.sentence(request), trajectory_request(msg))
 
-    def _check_and_execute(self, msg: JointTrajectory) -> None:
+    def _check_and_execute(self, item: tuple[JointTrajectory, float]) -> None:
+        msg, received = item
         # learn the sentence now (waiting at most SENTENCE_WAIT_S): the physics thread's reports only look it up
         req = self._request(trajectory_request(msg), wait=SENTENCE_WAIT_S)
         try:
@@ -278,11 +283,15 @@ class BridgeNode(Node):
                     if ahead < -STALE_STAMP_S else "")
             with self._req_lock:
                 tid = self.sim.execute(traj, start_time=start, tolerances=DEFAULT_TOLERANCES, from_setpoint=True)
+                self._times[tid] = {RECEIVED_KEY: f"{received:.6f}", HANDED_KEY: f"{time.monotonic():.6f}",
+                                    "check_ms": f"{check['check_ms']:.2f}"}
                 self._requests[tid] = req["request"]
                 if note:
                     self._notes[tid] = note
                 while len(self._requests) > 100:  # ended ones are removed; this bounds the rest
                     del self._requests[next(iter(self._requests))]
+                while len(self._times) > 100:
+                    del self._times[next(iter(self._times))]
             self.get_logger().debug(f"trajectory {tid}: checked {check['path_points']} path points "
                                     f"in {check['check_ms']:.1f} ms")
             if start is not None:
@@ -335,11 +344,12 @@ class BridgeNode(Node):
         with self._req_lock:
             request = self._requests.get(ev.id, "") if ev.kind == "started" else self._requests.pop(ev.id, "")
             note = self._notes.pop(ev.id, "") if ev.kind == "started" else ""
+            times = self._times.pop(ev.id, {}) if ev.kind == "started" else {}
         req = self._request(request)
         if ev.kind == "started":
             self.status.report("executing", f"executing trajectory {ev.id}: {ev.info['points']} points, "
                                              f"{ev.info['duration']:.2f} s{note}", trajectory=ev.id,
-                               level=DiagnosticStatus.WARN if note else None, **req)
+                               level=DiagnosticStatus.WARN if note else None, **times, **req)
             return
         if ev.info.get("before_start"):
             self.status.report("done", f"trajectory {ev.id} replaced before it started", trajectory=ev.id,

@@ -200,6 +200,12 @@ TRAJECTORY_KEY = "trajectory"  #: the bridge's id of the trajectory
 #: its ``request`` and ``sentence`` are empty
 REQUESTS_KEY = "requests"
 OUTCOME_KEY = "outcome"
+#: the latency path's hand-overs (bench/bench_latency.py): ``time.monotonic()`` (s; CLOCK_MONOTONIC, one clock for
+#: every process of the machine) when the node got the request's message and when it handed its result on (the
+#: language node: pose sequence published; the retarget node: trajectory published; the bridge: trajectory checked
+#: and given to the simulator)
+RECEIVED_KEY = "received_mono"
+HANDED_KEY = "handed_mono"
 #: statuses and log lines carry the first this many characters of a sentence
 SENTENCE_SHOWN = 200
 #: the prefix of the request id in the pose sequence's third dim label and the trajectory's frame_id

@@ -51,8 +51,8 @@ from t2a_model.pose import BONES, pose_to_joints
 from t2a_model.request import mostly_unfamiliar
 from t2a_ros.actions import action_type
 from t2a_ros.convert import pose_sequence_to_msg
-from t2a_ros.interface import (BRIDGE_NODE, DOWNSTREAM_TIMEOUT_S, LANGUAGE_NODE, PERFORM_ACTION, POSE_TOPIC,
-                               RELIABLE_QOS, REQUEST_READER_QOS, RETARGET_NODE, SENTENCE_TOPIC, SKELETON_TOPIC,
+from t2a_ros.interface import (BRIDGE_NODE, DOWNSTREAM_TIMEOUT_S, HANDED_KEY, LANGUAGE_NODE, PERFORM_ACTION,
+                               POSE_TOPIC, RECEIVED_KEY, RELIABLE_QOS, REQUEST_READER_QOS, RETARGET_NODE, SENTENCE_TOPIC, SKELETON_TOPIC,
                                STATUS_READER_QOS, STATUS_TOPIC, status_requests)
 from t2a_ros.run import LatestWork, spin_node, subscribes
 from t2a_ros.status import StatusReporter, SupersededReports, status_values
@@ -185,7 +185,7 @@ class LanguageNode(Node):
         with self._lock:
             self._received += 1
             request = f"{self._start_id}-{self._received}"
-        old = self.work.put((request, sentence, seed))
+        old = self.work.put((request, sentence, seed, time.monotonic()))
         if old is not None:
             self.superseded.add(old[0], old[1], request)
         return request
@@ -220,8 +220,8 @@ class LanguageNode(Node):
 
     def process(self, item: tuple[str, str, int | None]) -> None:
         """Generate the action of one request (the work thread): (request id, sentence, a Perform goal's
-        seed or None)."""
-        request, sentence, goal_seed = item
+        seed or None, time.monotonic() when it came)."""
+        request, sentence, goal_seed, received = item
         self.requests += 1
         seed = int(self.get_parameter("seed").value)
         n = int(self.get_parameter("num_samples").value)
@@ -244,10 +244,12 @@ class LanguageNode(Node):
         with self._lock:
             self.awaiting[request] = (time.monotonic(), sentence)
         self.pose_pub.publish(pose_sequence_to_msg(res.actions[0], request=request))
+        handed = time.monotonic()
         with self._lock:
             self.animation, self.frame = pose_to_joints(res.actions).transpose(1, 0, 2, 3), 0
         self.animate()
-        extra = {"oov": ",".join(res.oov[0]), "generation_ms": f"{ms:.1f}", "samples": n, "model": self.model.kind}
+        extra = {"oov": ",".join(res.oov[0]), "generation_ms": f"{ms:.1f}", "samples": n, "model": self.model.kind,
+                 RECEIVED_KEY: f"{received:.6f}", HANDED_KEY: f"{handed:.6f}"}
         unknown = res.oov[0]
         note = f"; words in no vocabulary, left out: {', '.join(unknown)}" if unknown else ""
         foreign = mostly_unfamiliar(res.tokens[0], res.unfamiliar[0])

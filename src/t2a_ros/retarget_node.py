@@ -41,8 +41,8 @@ from baxter_sim.retarget import (ACCELERATION_LIMIT_RANGE, VELOCITY_SAFETY_RANGE
                                  Retargeter, check_limits)
 from t2a_model.pose import NUM_BONES, NUM_FRAMES
 from t2a_ros.convert import msg_to_pose_sequence, pose_sequence_request, trajectory_to_msg
-from t2a_ros.interface import (BRIDGE_NODE, JOINT_STATES_LATEST_QOS, JOINT_STATES_TOPIC, POSE_TOPIC, RELIABLE_QOS,
-                               REQUEST_READER_QOS, RETARGET_NODE, SENTENCE_WAIT_S, TRAJECTORY_TOPIC)
+from t2a_ros.interface import (BRIDGE_NODE, HANDED_KEY, JOINT_STATES_LATEST_QOS, JOINT_STATES_TOPIC, POSE_TOPIC, RELIABLE_QOS,
+                               RECEIVED_KEY, REQUEST_READER_QOS, RETARGET_NODE, SENTENCE_WAIT_S, TRAJECTORY_TOPIC)
 from t2a_ros.run import LatestWork, ReadOnDemand, spin_node, subscribes, take_all
 from t2a_ros.status import SentenceBook, StatusReporter, SupersededReports
 
@@ -155,9 +155,9 @@ class RetargetNode(Node):
         return state
 
     def on_pose_message(self, msg: Float32MultiArray) -> None:
-        old = self.work.put(msg)
+        old = self.work.put((msg, time.monotonic()))
         if old is not None:
-            request = pose_sequence_request(old)
+            request = pose_sequence_request(old[0])
             self.superseded.add(request, self.sentences.sentence(request), pose_sequence_request(msg))
 
     def close(self) -> None:
@@ -169,7 +169,9 @@ class RetargetNode(Node):
         """A baxter_bridge subscribes to the trajectory topic (by name, in the ROS graph)."""
         return subscribes(self, BRIDGE_NODE, TRAJECTORY_TOPIC)
 
-    def on_pose_sequence(self, msg: Float32MultiArray) -> None:
+    def on_pose_sequence(self, item: tuple[Float32MultiArray, float]) -> None:
+        """Retarget one pose sequence (the work thread): (message, time.monotonic() when it came)."""
+        msg, received = item
         request = pose_sequence_request(msg)
         sentence = self.sentences.sentence(request, wait=SENTENCE_WAIT_S)
         try:
@@ -190,6 +192,7 @@ class RetargetNode(Node):
             return
         traj, route = res.trajectory, res.blend_route
         self.pub.publish(trajectory_to_msg(traj, request=request))
+        handed = time.monotonic()
         state_note = ""
         if bad_state:
             state_note = (f"; the latest joint state had non-finite positions ({bad_state}): planned from the last "
@@ -204,6 +207,7 @@ class RetargetNode(Node):
             frames=len(poses), points=len(traj), duration_s=f"{traj.duration:.3f}",
             slowdown=f"{res.slowdown:.3f}", repaired_frames=len(res.repaired_frames),
             blend_route=route.value, retarget_ms=f"{ms:.2f}", retarget_cpu_ms=f"{cpu_ms:.2f}",
+            **{RECEIVED_KEY: f"{received:.6f}", HANDED_KEY: f"{handed:.6f}"},
         )
         if not self.bridge_running():
             why = f"no {BRIDGE_NODE} node is running (nothing of that name subscribes to {TRAJECTORY_TOPIC})"
