@@ -23,6 +23,24 @@ from .ik import BoneIK
 from .pathcheck import PathChecker, bisect
 
 
+#: the whole-clip smoothing keeps the swing the person makes: an arm whose smoothing leaves a bone less than this
+#: fraction of its swing (:func:`bone_swing`) in the per-frame solutions, or of the person's where that is less,
+#: is smoothed again with its tempo weights times :data:`TEMPO_RELIEF`. Why: where the arm is held at a joint
+#: limit or by the collision term, the little swing it has left costs much joint motion for little bone motion,
+#: which the tempo terms take out first (data_1139, data_2167: 14 and 11 deg per frame, 8 and 7 deg smoothed)
+SWING_KEEP = 0.8
+TEMPO_RELIEF = 0.1
+
+
+def bone_swing(d: np.ndarray) -> np.ndarray:
+    """(2 arms, 2 bones) deg: how far each direction of (T, 2, 2, 3) swings over the clip, twice its largest
+    angle from the mean direction (as bench/measure_retarget_dataset.py's frozen check measures it)."""
+    d = d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
+    m = d.mean(0)
+    m = m / np.maximum(np.linalg.norm(m, axis=-1, keepdims=True), 1e-12)
+    return 2.0 * np.degrees(np.arccos(np.clip((d * m).sum(-1), -1.0, 1.0))).max(0)
+
+
 @dataclass
 class RepairConfig:
     """The mesh check's settings and its one fallback (:class:`FrameSolver`), units in each comment."""
@@ -63,8 +81,24 @@ class FrameSolver:
         for k, b in enumerate(bones):
             q[k] = seed = self.ik.solve(b, seed)
         if self.smooth_weights is not None:
-            q = self.ik.smooth_path(q, *self.smooth_weights)
+            q = self.smooth(q, bones)
         return self.verify(q, bones)
+
+    def smooth(self, q: np.ndarray, bones: np.ndarray) -> np.ndarray:
+        """The whole-clip smoothing (:meth:`~baxter_sim.ik.BoneIK.smooth_path`) of the per-frame solutions ``q``
+        (T, 14) rad, keeping the person's swing (:data:`SWING_KEEP`)."""
+        wa, wv = self.smooth_weights
+        out = self.ik.smooth_path(q, wa, wv)
+        keep = SWING_KEEP * np.minimum(self.link_swing(q), bone_swing(bones))
+        weak = (self.link_swing(out) < keep).any(axis=1)  # per arm
+        if weak.any():
+            scale = np.repeat(np.where(weak, TEMPO_RELIEF, 1.0), 7)
+            out = self.ik.smooth_path(q, wa * scale, wv * scale)
+        return out
+
+    def link_swing(self, q: np.ndarray) -> np.ndarray:
+        """(2 arms, 2 bones) deg: :func:`bone_swing` of the robot's bones over the frames ``q`` (T, 14) rad."""
+        return bone_swing(np.array([self.ik.bone_jacobians(x)[0] for x in q]).reshape(-1, 2, 2, 3))
 
     def verify(self, frames: np.ndarray, bones: np.ndarray):
         """``frames`` (T, 14) rad with every frame, and the straight path to it from the previous one,
