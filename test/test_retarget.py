@@ -713,6 +713,30 @@ def test_a_wedged_arm_steps_out_and_acts_the_clip_out(rt, real_data):
     assert_within_limits(rt, res.trajectory)
 
 
+def test_clips_held_at_a_limit_or_the_body_keep_their_swing(rt, real_data):
+    """data_1139 (left arm: s0 and s1 at their limits) and data_2167 (right arm: s1 at its limit, the forearm held
+    off the torso by the collision term): the person's upper arm swings 30-31 deg, the per-frame IK's 14 and 11,
+    and the tempo smoothing took the robot's down to 8 and 7 (frozen: bone > 30 deg, link < 10 deg, as in
+    bench/measure_retarget_dataset.py). The smoothing now keeps the person's swing (baxter_sim.frames.SWING_KEEP):
+    neither clip is frozen (10.7 and 10.5 deg measured), and the smoothing still acts (the result is not the
+    per-frame solution)."""
+    from t2a_model.data import load_dataset
+
+    from baxter_sim.frames import bone_swing
+
+    clips = {c.clip_id: c for c in load_dataset(real_data).clips}
+    for cid in ("1139", "2167"):
+        bones = human_bones(clips[cid].action)
+        res = rt.retarget_with_info(clips[cid].action)
+        q = res.trajectory.positions[res.frame_offset:]
+        links = np.stack([rt.ik.link_directions(x) for x in q])
+        person, robot = bone_swing(bones), bone_swing(links)
+        assert (person > 30).any(), f"{cid}: the person was expected to swing a bone > 30 deg"
+        assert not np.any((person > 30) & (robot < 10)), f"{cid}: frozen, person {person}, robot {robot}"
+        assert not any(rt.collision.in_collision(rt.ik.full_q(x)) for x in q)
+        assert_within_limits(rt, res.trajectory)
+
+
 def test_repaired_frames_follow_the_bones(rt, real_data):
     """Every 25th dataset clip (94 clips): with the collision term, few frames fail the mesh check after the
     smoothing (53 frames in 9 clips measured; the bent-bone repair it replaces re-solved frames in most of

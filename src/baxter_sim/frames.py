@@ -23,11 +23,13 @@ from .ik import BoneIK
 from .pathcheck import PathChecker, bisect
 
 
-#: the whole-clip smoothing keeps the swing the person makes: an arm whose smoothing leaves a bone less than this
-#: fraction of its swing (:func:`bone_swing`) in the per-frame solutions, or of the person's where that is less,
-#: is smoothed again with its tempo weights times :data:`TEMPO_RELIEF`. Why: where the arm is held at a joint
-#: limit or by the collision term, the little swing it has left costs much joint motion for little bone motion,
-#: which the tempo terms take out first (data_1139, data_2167: 14 and 11 deg per frame, 8 and 7 deg smoothed)
+#: the whole-clip smoothing keeps the swing of an arm held at a joint limit or by the collision term: a bone whose
+#: per-frame solutions swing less than :data:`HELD` times the person's bone (:func:`bone_swing`), and which the
+#: smoothing leaves less than :data:`SWING_KEEP` of that, has its arm smoothed again with the tempo weights times
+#: :data:`TEMPO_RELIEF`. Why: there the little swing left costs much joint motion for little bone motion, which the
+#: tempo terms take out first (data_1139, data_2167: the person 30-31 deg, per frame 14 and 11, smoothed 8 and 7);
+#: elsewhere the smoothing is as before (4 of every 10th dataset clip are smoothed again)
+HELD = 0.5
 SWING_KEEP = 0.8
 TEMPO_RELIEF = 0.1
 
@@ -86,11 +88,11 @@ class FrameSolver:
 
     def smooth(self, q: np.ndarray, bones: np.ndarray) -> np.ndarray:
         """The whole-clip smoothing (:meth:`~baxter_sim.ik.BoneIK.smooth_path`) of the per-frame solutions ``q``
-        (T, 14) rad, keeping the person's swing (:data:`SWING_KEEP`)."""
+        (T, 14) rad, keeping the swing of an arm held at a limit or by the body (:data:`SWING_KEEP`)."""
         wa, wv = self.smooth_weights
         out = self.ik.smooth_path(q, wa, wv)
-        keep = SWING_KEEP * np.minimum(self.link_swing(q), bone_swing(bones))
-        weak = (self.link_swing(out) < keep).any(axis=1)  # per arm
+        per_frame = self.link_swing(q)
+        weak = ((self.link_swing(out) < SWING_KEEP * per_frame) & (per_frame < HELD * bone_swing(bones))).any(axis=1)
         if weak.any():
             scale = np.repeat(np.where(weak, TEMPO_RELIEF, 1.0), 7)
             out = self.ik.smooth_path(q, wa * scale, wv * scale)
