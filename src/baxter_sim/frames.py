@@ -91,16 +91,15 @@ class FrameSolver:
         (T, 14) rad, keeping the swing of an arm held at a limit or by the body (:data:`SWING_KEEP`)."""
         wa, wv = self.smooth_weights
         out = self.ik.smooth_path(q, wa, wv)
-        per_frame = self.link_swing(q)
-        weak = ((self.link_swing(out) < SWING_KEEP * per_frame) & (per_frame < HELD * bone_swing(bones))).any(axis=1)
+        per_frame = bone_swing(self.ik.bone_vectors(q))
+        held = per_frame < HELD * bone_swing(bones)
+        if not held.any():
+            return out
+        weak = (held & (bone_swing(self.ik.bone_vectors(out)) < SWING_KEEP * per_frame)).any(axis=1)  # per arm
         if weak.any():
             scale = np.repeat(np.where(weak, TEMPO_RELIEF, 1.0), 7)
             out = self.ik.smooth_path(q, wa * scale, wv * scale)
         return out
-
-    def link_swing(self, q: np.ndarray) -> np.ndarray:
-        """(2 arms, 2 bones) deg: :func:`bone_swing` of the robot's bones over the frames ``q`` (T, 14) rad."""
-        return bone_swing(np.array([self.ik.bone_jacobians(x)[0] for x in q]).reshape(-1, 2, 2, 3))
 
     def verify(self, frames: np.ndarray, bones: np.ndarray):
         """``frames`` (T, 14) rad with every frame, and the straight path to it from the previous one,

@@ -64,7 +64,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg import solveh_banded
 
-from .ik_kernels import _arm_kinematics, _path_terms, _solve, _solve_clear
+from .ik_kernels import _arm_kinematics, _bone_vectors, _path_terms, _solve, _solve_clear
 from .robot import ARMS, ARM_JOINTS, Baxter, arm_joint_names
 from .spheres import SphereModel
 
@@ -155,6 +155,7 @@ class BoneIK:
         # not at the first request (the solve, and the bone Jacobians of the whole-clip smoothing)
         self.solve(self.link_directions(self.posture), self.posture)
         self.bone_jacobians(self.posture)
+        self.bone_vectors(self.posture[None])
 
     # -- forward quantities ------------------------------------------------------------
     def full_q(self, arm_q: np.ndarray) -> np.ndarray:
@@ -219,6 +220,12 @@ class BoneIK:
         cur, J = np.empty((2, 6)), np.empty((2, 6, 7))
         _arm_kinematics(np.ascontiguousarray(arm_q, dtype=float).reshape(2, 7), self._MR, self._Mp, cur, J)
         return cur, J
+
+    def bone_vectors(self, q: np.ndarray) -> np.ndarray:
+        """(T, 2 arms, 2 bones, 3) m: :meth:`bone_jacobians`' bone vectors at each frame of ``q`` (T, 14) rad."""
+        out = np.empty((len(q), 2, 6))
+        _bone_vectors(np.ascontiguousarray(q, dtype=float), self._MR, self._Mp, out)
+        return out.reshape(-1, 2, 2, 3)
 
     def smooth_path(self, q: np.ndarray, acceleration_weight: np.ndarray, velocity_weight: np.ndarray,
                     hold_weight: float = 1e-4, collision_passes: int = 3) -> np.ndarray:

@@ -71,6 +71,17 @@ def _arm_kinematics(qa, MR, Mp, cur, J):
 
 
 @numba.njit(cache=True)
+def _bone_vectors(X, MR, Mp, out):
+    """``out`` (T, 2, 6) = the bone vectors of :func:`_arm_kinematics` at each frame of ``X`` (T, 14) rad."""
+    qa = np.empty((2, 7))
+    J = np.empty((2, 6, 7))
+    for k in range(len(X)):
+        for i in range(14):
+            qa[i // 7, i % 7] = X[k, i]
+        _arm_kinematics(qa, MR, Mp, out[k], J)
+
+
+@numba.njit(cache=True)
 def _solve_spd7(A, b, x):
     """x = A^-1 b for a symmetric positive definite 7x7 A (Cholesky; A is overwritten by L)."""
     for i in range(7):
