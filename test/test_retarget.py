@@ -735,6 +735,10 @@ def test_clips_held_at_a_limit_or_the_body_keep_their_swing(rt, real_data):
         assert not np.any((person > 30) & (robot < 10)), f"{cid}: frozen, person {person}, robot {robot}"
         assert not any(rt.collision.in_collision(rt.ik.full_q(x)) for x in q)
         assert_within_limits(rt, res.trajectory)
+        seed, per_frame = None, []
+        for b in bones:
+            per_frame.append(seed := rt.ik.solve(b, seed))
+        assert np.abs(q - np.array(per_frame)).max() > 0.01  # smoothed, not the per-frame solutions
 
 
 def test_repaired_frames_follow_the_bones(rt, real_data):
