@@ -154,3 +154,21 @@ def test_the_collision_term_keeps_the_ik_out_of_the_body(model, real_data):
         assert inside >= 8, f"{cid}: the raw IK was expected in the body"
         assert len(bones) - clear <= inside / 4, f"{cid}: {len(bones) - clear} frames in collision with the term"
         assert np.mean(cos_c) > np.mean(cos_r) - 0.02
+
+
+def test_the_body_meshes_fields_are_shipped_and_read_from_the_package(model, tmp_path, monkeypatch):
+    """Every body mesh the arms are checked against has its field in the package (a fresh install, CI
+    included, reads it instead of building it for a minute), keyed by the mesh it was built from: the
+    fields are those the tests above hold to coal's meshes."""
+    from baxter_sim.spherefit import SHIPPED_FIELDS, distance_field, field_name
+
+    robot, col, ik, *_ = model
+    objs = list(col.geom_model.geometryObjects)
+    meshes = [objs[i].geometry for i in sorted({i for p in col.pairs for i in p}) if hasattr(objs[i].geometry, "num_tris")]
+    assert meshes, "no body mesh among the checked pairs"
+    monkeypatch.setenv("T2A_CACHE", str(tmp_path))  # an empty cache: only the package's copy can answer
+    for g in meshes:
+        assert (SHIPPED_FIELDS / field_name(g)).is_file(), f"no shipped field for a mesh of {g.num_tris} triangles"
+        origin, spacing, values = distance_field(g)
+        assert values.ndim == 3 and values.min() < 0 < values.max()
+    assert not list(tmp_path.iterdir()), "a field was built instead of read"

@@ -6,6 +6,7 @@ and pedestal meshes (:func:`distance_field`). Units: m.
 from __future__ import annotations
 
 import hashlib
+from pathlib import Path
 
 import numpy as np
 from scipy import ndimage
@@ -18,7 +19,10 @@ FIELD_PAD = 0.15  #: m, the fields reach this far outside a mesh (farther: clamp
 #: m, bound on |field - mesh distance| (the samples' spacing, interpolation between grid points);
 #: measured at most 4.9 mm against coal (test_spheres.py)
 FIELD_ERROR = 0.006
-FIELD_VERSION = 1  #: part of the fields' cache key: raise it when :func:`distance_field` computes them differently
+FIELD_VERSION = 2  #: part of the fields' cache key: raise it when :func:`distance_field` computes them differently
+#: the fields of the shipped URDF's meshes, built once (``python -m baxter_sim.build_fields``): building one takes
+#: 45-130 s on a 2-core CPU, which every fresh install (CI included) would otherwise pay at its first retargeting
+SHIPPED_FIELDS = Path(__file__).with_name("fields")
 
 
 def _mesh_arrays(g) -> tuple[np.ndarray, np.ndarray]:
@@ -107,16 +111,18 @@ def _winding_number(p: np.ndarray, V: np.ndarray, T: np.ndarray) -> float:
 
 def distance_field(g, spacing: float = FIELD_SPACING) -> tuple[np.ndarray, float, np.ndarray]:
     """(origin (3,) m, spacing m, values (nx, ny, nz) m): the signed distance to mesh ``g`` (its own
-    frame) on a grid, negative inside, clamped to +-``FIELD_PAD``. Cached on disk (it takes 45-100 s on a
-    2-core CPU), keyed by the mesh, the parameters and :data:`FIELD_VERSION`."""
-    V, T = _mesh_arrays(g)
-    key = hashlib.sha1(V.tobytes() + T.tobytes() + repr((spacing, FIELD_SAMPLES, FIELD_PAD, FIELD_VERSION)).encode()).hexdigest()[:16]
+    frame) on a grid, negative inside, clamped to +-``FIELD_PAD``; keyed by the mesh, the parameters and
+    :data:`FIELD_VERSION` (:func:`field_name`). Read from the package's copy (:data:`SHIPPED_FIELDS`) or the
+    cache where the key is there, else built (45-130 s on a 2-core CPU) and cached."""
+    name = field_name(g, spacing)
     from t2a_model.data import default_cache_dir
 
-    path = default_cache_dir() / f"distance_field_{key}.npz"
-    if path.is_file():
-        with np.load(path) as f:
-            return f["origin"], float(f["spacing"]), f["values"]
+    path = default_cache_dir() / name
+    for p in (SHIPPED_FIELDS / name, path):
+        if p.is_file():
+            with np.load(p) as f:
+                return f["origin"], float(f["spacing"]), f["values"].astype(np.float64)
+    V, T = _mesh_arrays(g)
     S = surface_samples(g, FIELD_SAMPLES)
     lo, hi = S.min(0) - FIELD_PAD, S.max(0) + FIELD_PAD
     n = np.ceil((hi - lo) / spacing).astype(int) + 1
@@ -136,9 +142,16 @@ def distance_field(g, spacing: float = FIELD_SPACING) -> tuple[np.ndarray, float
         deepest = G.reshape(-1, 3)[cells[np.argmax(u.ravel()[cells])]]
         if abs(_winding_number(deepest, V, T)) > 0.5:
             inside.ravel()[cells] = True
-    values = np.where(inside, -u, u)
+    values = np.where(inside, -u, u).astype(np.float32)  # stored as float32 (2.5 MB compressed for the torso)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, origin=lo, spacing=spacing, values=values)
+    np.savez_compressed(tmp, origin=lo, spacing=spacing, values=values)
     tmp.replace(path)
-    return lo, float(spacing), values
+    return lo, float(spacing), values.astype(np.float64)
+
+
+def field_name(g, spacing: float = FIELD_SPACING) -> str:
+    """The file name of mesh ``g``'s field: keyed by the mesh, the parameters and :data:`FIELD_VERSION`."""
+    V, T = _mesh_arrays(g)
+    key = hashlib.sha1(V.tobytes() + T.tobytes() + repr((spacing, FIELD_SAMPLES, FIELD_PAD, FIELD_VERSION)).encode()).hexdigest()[:16]
+    return f"distance_field_{key}.npz"
