@@ -93,7 +93,13 @@ def boneik_raw(ik: BoneIK, poses: np.ndarray) -> np.ndarray:
 
 
 def hard_set(clips, ik: BoneIK, col: SelfCollision, every: int = 10, extra: int = 20, min_frames: int = 8) -> list:
-    """The named hard clips plus the ``extra`` clips of every ``every``-th whose raw BoneIK collides most."""
+    """The named hard clips plus the ``extra`` clips of every ``every``-th whose raw BoneIK collides most.
+
+    "Raw" is the per-frame IK without the collision term (the IK the set was chosen with, before issue 23):
+    with the term, few clips collide per frame and the set would shrink to the named clips; ``ik`` is
+    rebuilt without it when it has one."""
+    if getattr(ik, "spheres", None) is not None:
+        ik = BoneIK(ik.robot, collision=None)
     by_id = {c.clip_id: c for c in clips}
     named = [by_id[i] for i in HARD_CLIPS if i in by_id]
     counts = []
