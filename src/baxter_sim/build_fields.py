@@ -26,12 +26,12 @@ def main(argv=None) -> int:
         finally:
             spherefit.SHIPPED_FIELDS = shipped
         shipped.mkdir(exist_ok=True)
-        built = sorted(Path(tmp).glob("distance_field_*.npz"))
-        for p in built:
-            p.replace(shipped / p.name)
-            print(f"wrote {shipped / p.name} ({(shipped / p.name).stat().st_size / 1e6:.2f} MB)")
+        built = {p.name for p in Path(tmp).glob("distance_field_*.npz")}
+        for name in sorted(built):
+            (Path(tmp) / name).replace(shipped / name)
+            print(f"wrote {shipped / name} ({(shipped / name).stat().st_size / 1e6:.2f} MB)")
         for p in shipped.glob("distance_field_*.npz"):
-            if p.name not in {b.name for b in built}:
+            if p.name not in built:
                 p.unlink()
                 print(f"removed {p} (another key)")
     return 0

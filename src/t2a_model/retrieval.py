@@ -38,10 +38,14 @@ def mean_states(encoder, embedding, sentences: Sequence[str], batch: int = 256) 
     out = []
     for i in range(0, len(sentences), batch):
         e, mask = pad_batch([embedding.embed(s)[0] for s in sentences[i:i + batch]], embedding.dim)
-        h = np.asarray(encoder(e), np.float64)
-        m = mask[..., None].astype(np.float64)
-        out.append((h * m).sum(1) / np.maximum(m.sum(1), 1))
+        out.append(masked_mean(encoder(e), mask))
     return np.concatenate(out) if out else np.zeros((0, 0))
+
+
+def masked_mean(h: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(B, n): E's states h (B, L, n) averaged over each sentence's words (``mask`` (B, L)); zeros for none."""
+    m = mask[..., None].astype(np.float64)
+    return (np.asarray(h, np.float64) * m).sum(1) / np.maximum(m.sum(1), 1)
 
 
 class ExemplarBank:

@@ -120,10 +120,10 @@ class Text2Action:
         if self.bank is not None:  # exemplars drawn after z, from their own stream of the seed
             rng = np.random.default_rng(None if seed is None else (int(seed), 1))
             states = None
-            if self.cfg.state_weight:  # the retrieval's sentence states, from the states just computed
-                hs = self._fast[0](e) if h is None else h
-                m = mask[..., None].astype(np.float64)
-                states = (hs * m).sum(1) / np.maximum(m.sum(1), 1)
+            if self.cfg.state_weight:  # the retrieval's sentence states, from the states just computed if any
+                from .retrieval import masked_mean
+
+                states = self.sentence_states(sentences) if h is None else masked_mean(h, mask)
             ex = np.concatenate([self.bank.exemplars(s, num_samples, self.cfg.k_exemplars, rng,
                                                      state=None if states is None else states[i])
                                  for i, s in enumerate(sentences)])

@@ -198,7 +198,6 @@ def _use_states(ae, emb, train: Corpus, val: Corpus, weight: float) -> None:
     from it; E is stage 1's, frozen in stage 2, and the exported model retrieves with the same states."""
     from .retrieval import mean_states
 
-    ae.cfg.state_weight = weight
     device = ae.G.x0.device
 
     @torch.no_grad()
