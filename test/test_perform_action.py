@@ -117,14 +117,23 @@ def test_a_canceled_goal_stops_the_robot_where_it_is(suite):
     handle, feedback = c.send("a girl is dancing to the hip hop beat", seed=2)
     assert c.spin_until(lambda: any(fb.stage == "executing" for _, fb in feedback), 30.0), feedback
     moving = c.still(0.4)
+    q_cancel = c.states[-1][1]
     cancel = handle.cancel_goal_async()
     assert c.spin_until(cancel.done, 5.0) and cancel.result().goals_canceling
     status, res = c.result(handle, 10.0)
     assert status == GoalStatus.STATUS_CANCELED and not res.success, res
     assert "holds" in res.message, res.message
-    c.spin_until(lambda: False, 0.2)  # the hold's 0.1 s stop
+    # the hold's 0.1 s stop, then the joints settle on it (in sim time: on a loaded machine the sim runs
+    # behind the wall clock); a trajectory that went on would keep the dance moving through all 3 s
+    t_end = time.monotonic() + 3.0
     held = c.still(0.5)
-    assert moving > 0.02 and held < 2e-3, (moving, held)
+    while held >= 2e-3 and time.monotonic() < t_end:
+        held = c.still(0.5)
+    q_held = c.states[-1][1]
+    away = float(np.abs(q_held - q_cancel).max())  # where it stopped, from where it was at the cancel
+    print(f"\nmoved {moving:.3f} rad in 0.4 s before the cancel; then {held:.1e} rad in 0.5 s, {away:.3f} rad from "
+          f"where it was at the cancel")
+    assert moving > 0.02 and held < 2e-3 and away < 0.5, (moving, held, away)
 
 
 def test_say_sends_its_sentence_as_a_perform_goal(suite):

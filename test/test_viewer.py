@@ -318,14 +318,14 @@ def test_page_shows_the_robot_and_a_typed_sentence_moves_it(browser, suite, tmp_
 
         # with the page open and the robot moving: the bridge's rate and the page's
         browser.js("document.querySelectorAll('.mantine-Notification-closeButton').forEach(b => b.click())")
+        # the rates over 3 s of the page open and the robot moving; the screenshot after them (a frame of
+        # SwiftShader drawing takes seconds here and would be measured as the page's rate)
         t0 = time.monotonic()
-        moving_shot = None
-        while time.monotonic() < t0 + 5.0:
+        while time.monotonic() < t0 + 3.0:
             browser.pump(0.05)
             suite.spin(0.05)
-            if moving_shot is None and time.monotonic() > t0 + 1.5:
-                moving_shot = browser.screenshot()  # mid-action: the README's picture
         t1 = time.monotonic()
+        moving_shot = browser.screenshot()  # mid-action: the README's picture
         bridge_hz = _stamp_rate(stamps, t0, t1)
         sel = [(t, q) for t, q in suite.states if t0 <= t < t1]
         moving = [b[0] for a, b in zip(sel, sel[1:]) if float(np.abs(b[1] - a[1]).max()) > 1e-6]
