@@ -84,6 +84,7 @@ def test_ros2_run_finds_the_nodes_of_a_colcon_install(tmp_path):
     site = next(prefix.glob("lib/python3*/site-packages"))
     env = {**os.environ, "AMENT_PREFIX_PATH": str(prefix), "PYTHONPATH": str(site)}
     env.pop("T2A_MODELS", None)
+    env.pop("T2A_DATA", None)  # without the dataset the default model is the paper's GAN, with a warning
     where = subprocess.run([sys.executable, "-c", "from ament_index_python.packages import get_package_prefix as g; "
                             "print(g('t2a_baxter'))"], env=env, capture_output=True, text=True, cwd=tmp_path)
     assert where.returncode == 0 and Path(where.stdout.strip()) == prefix, where
@@ -99,6 +100,8 @@ def test_ros2_run_finds_the_nodes_of_a_colcon_install(tmp_path):
         while "loaded gan model" not in out and proc.poll() is None and time.monotonic() < deadline:
             out += proc.stdout.readline()
         assert "loaded gan model from " + str(prefix / "share" / "t2a_baxter" / "models" / "t2a_gan") in out, out
+        out += proc.stdout.readline()
+        assert "not the default retrieval-augmented GAN" in out and "T2A_DATA" in out, out
         import t2a_model
 
         assert str(site) in subprocess.run([sys.executable, "-c", "import t2a_model; print(t2a_model.__file__)"],

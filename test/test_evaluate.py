@@ -243,7 +243,7 @@ def test_evaluate_cli_writes_all_metrics(eval_fixture):
     root, data, env = eval_fixture
     out = root / "eval"
     cmd = [sys.executable, "-m", "t2a_model.evaluate", "--data", str(data), "--out", str(out), "--samples", "3",
-           "--fid-repeats", "2", "--gan", str(root / "models" / "t2a_gan"),
+           "--fid-repeats", "2", "--fid-seeds", "2", "--gan", str(root / "models" / "t2a_gan"),
            "--baseline", str(root / "models" / "t2a_baseline"), "--matcher", str(root / "matcher")]
     res = subprocess.run(cmd, capture_output=True, text=True, env=env)
     assert res.returncode == 0, res.stderr[-3000:]
@@ -257,6 +257,13 @@ def test_evaluate_cli_writes_all_metrics(eval_fixture):
             assert all(np.isfinite(d[k]) for k in keys), (split, row, d)
             assert 0 <= d["r_precision_top1"] <= d["r_precision_top2"] <= d["r_precision_top3"] <= 1
     assert r["gan"] == r["splits"]["test"]["gan"]
+    for split in ("test", "val"):  # FID at seeds 0 and 1: the first is the row's own, the mean of both
+        for row in ("retrieval", "gan", "nearest", "real", "random"):
+            d = r["splits"][split][row]
+            assert len(d["fid_seeds"]) == 2 and d["fid_seeds"][0] == d["fid"], (split, row, d["fid_seeds"])
+            assert d["fid_seed_mean"] == pytest.approx(np.mean(d["fid_seeds"]))
+        assert r["splits"][split]["gan"]["fid_seeds"][1] != r["splits"][split]["gan"]["fid_seeds"][0]  # other draws
+    assert r["settings"]["fid_seeds"] == [0, 1] and "| FID at evaluator seed | 0 | 1 | mean |" in res.stdout
     assert r["real"]["motion_energy_ratio"] == 1.0
     assert r["baseline"]["multimodality"] < 1e-6  # the baseline ignores z: one motion per caption
     assert r["baseline"]["spread"] < 1e-6 and r["gan"]["spread"] > 1e-3

@@ -4,6 +4,7 @@ serves the caption lookup, and each parameter takes effect at run time or is ref
 
 from __future__ import annotations
 
+import os
 import numpy as np
 import pytest
 from conftest import spin_until
@@ -154,9 +155,10 @@ def test_parameters_set_at_run_time_take_effect_or_are_refused(ros_node, launch)
         res = set_(name, value)
         assert not res.successful and words in res.reason, (name, value, res.reason)
     vals = call(client.get_parameters(["num_samples", "model"])).values
-    assert (vals[0].integer_value, vals[1].string_value) == (n, "gan")
+    assert (vals[0].integer_value, vals[1].string_value) == (n, "default")
     st = _say(ros_node, pub, got, "a woman drinks a coffee")
-    assert st[-1][2]["stage"] == "generated" and st[-1][2]["model"] == "gan" and st[-1][2]["samples"] == str(n), st
+    kind = "retrieval" if os.environ.get("T2A_DATA") else "gan"  # the default: the retrieval model with the dataset
+    assert st[-1][2]["stage"] == "generated" and st[-1][2]["model"] == kind and st[-1][2]["samples"] == str(n), st
     assert set_("model", "baseline").successful
     st = _say(ros_node, pub, got, "a man is throwing a ball")
     assert st[-1][2]["stage"] == "generated" and st[-1][2]["model"] == "baseline", st

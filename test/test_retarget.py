@@ -535,7 +535,7 @@ def test_speed_limits_stretch_the_time_and_leave_the_path_alone(rt):
     stricter limit move the arms less, and faster: 3.82 rad of joint path at 0.9, 1.77 at 0.1)."""
     from t2a_model import Text2Action
 
-    action = Text2Action.load().generate("a man is waving his hand", 1, seed=0)[0]
+    action = Text2Action.load("gan").generate("a man is waving his hand", 1, seed=0)[0]
     ref = rt.retarget(action)
     for vs, acc in ((0.3, 4.0), (0.1, 4.0), (0.9, 1.0)):
         tr = Retargeter(robot=rt.robot, config=RetargetConfig(velocity_safety=vs, acceleration_limit=acc)).retarget(action)

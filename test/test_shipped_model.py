@@ -20,7 +20,7 @@ SENTENCES = ["a woman drinks a coffee", "a man is waving his hand", "a girl is d
 def gan():
     from t2a_model import Text2Action
 
-    return Text2Action.load()
+    return Text2Action.load("gan")
 
 
 @pytest.fixture(scope="module")
@@ -116,6 +116,20 @@ def test_gan_actions_follow_the_sentence(gan):
     assert energy["dance"] > 1.5 * energy["cook"], energy
 
 
+def test_the_default_model_follows_the_sentence(real_data):
+    """The retrieval-augmented GAN (the default with the dataset) on the same unseen sentences: violin and
+    dance raise a hand above the shoulder, cooking and phoning do not; lifting weights brings a hand nearer
+    the head than cooking; dancing moves more than cooking. (Brushing teeth is left out: no clip of the
+    dataset brushes teeth, and the retrieval brings cooking clips for it, as the lookup does;
+    models/MODEL_CARD.md.)"""
+    from t2a_model import Text2Action
+
+    head, raise_, energy = _figures(Text2Action.load("retrieval", data=real_data), CONTRASTS)
+    assert min(raise_["violin"], raise_["dance"]) > 0.0 > max(raise_["cook"], raise_["phone"]), raise_
+    assert head["weights"] < head["cook"] - 0.3, head
+    assert energy["dance"] > 1.5 * energy["cook"], energy
+
+
 def test_gan_samples_change_with_the_sentence_more_than_with_z(gan):
     """Text-blind generators fail this: the spread between sentences' mean actions is larger
     than what z changes for one sentence would predict by chance."""
@@ -144,6 +158,8 @@ def test_retrieval_model_edits_real_clips_of_similar_sentences(real_data, monkey
         Text2Action.load("retrieval")
     model = Text2Action.load("retrieval", data=real_data)
     assert model.kind == "retrieval" and model.cfg.k_exemplars == 3
+    # the candidates it was trained with: each sample's exemplars are among that many clips of the best captions
+    assert model.bank.n_candidates == model.cfg.candidates == len(model.bank.candidates("a woman drinks a coffee"))
     acts = model.generate("a woman drinks a coffee", num_samples=8, seed=0)
     assert acts.shape == (8, 32, 24) and np.all(np.isfinite(acts))
     np.testing.assert_array_equal(acts, model.generate("a woman drinks a coffee", num_samples=8, seed=0))
@@ -152,3 +168,18 @@ def test_retrieval_model_edits_real_clips_of_similar_sentences(real_data, monkey
     assert nov.min() > 0.03, f"a sample is (nearly) a training clip: novelty {nov.round(3)}"
     spread = metrics.sentence_spread(acts[None])[0] / metrics.REAL_WITHIN_GROUP_DISTANCE
     assert spread > 0.4, f"the samples of one sentence vary {spread:.2f} x as much as real clips of one group"
+
+
+def test_the_default_is_the_retrieval_model_with_the_dataset_and_the_gan_without(real_data, monkeypatch):
+    """Text2Action.load() (the language node's model 'default'): the retrieval-augmented GAN where the
+    dataset is found; without it the paper's GAN, saying why, instead of failing."""
+    from t2a_model import DEFAULT_MODEL, Text2Action
+
+    monkeypatch.setenv("T2A_DATA", str(real_data))
+    model = Text2Action.load()
+    assert model.kind == "retrieval" and model.fallback is None
+    assert Text2Action.load(DEFAULT_MODEL).kind == "retrieval"
+    monkeypatch.delenv("T2A_DATA")
+    model = Text2Action.load()
+    assert model.kind == "gan" and "dataset" in model.fallback and "T2A_DATA" in model.fallback, model.fallback
+    assert model.generate("a man is waving his hand", 2, seed=0).shape == (2, 32, 24)

@@ -19,7 +19,10 @@ Metrics (Guo et al. 2022, adapted to this dataset's caption groups):
   inside each caption group); the reference is half B, the candidates stand in for half A:
   A itself (real), one sample of a caption of each A clip (models), a random training clip
   (random). Mean (and ``fid_std``) over ``--fid-repeats`` random halvings. With few clips in a
-  128-dim space FID is biased upward for every row alike; compare rows, not papers.
+  128-dim space FID is biased upward for every row alike; compare rows, not papers. One seed's FID
+  moves by 0.01-0.04 with its draws (samples, halvings, captions), as much as rows differ: each row's
+  ``fid_seeds`` are its FIDs at ``--fid-seeds`` seeds (``--seed``, ``--seed`` + 1, ...; every row
+  sees the same draws at each) and ``fid_seed_mean`` their mean.
 * ``r_precision_top1/2/3``: each motion ranked by feature distance against its caption and 31
   captions of the same split drawn from caption groups the caption does not occur in
   (chance: 1/32, 2/32, 3/32); real: every (clip, caption line) pair.
@@ -186,6 +189,24 @@ def quality(clips, generated: dict, real_group_distance: float) -> dict:
 
 
 # -- reporting ----------------------------------------------------------------------------------
+def add_fid_seeds(r: dict, more: Sequence[dict]) -> None:
+    """Each row of the split result ``r`` gets ``fid_seeds`` (its FID, then its FID in each result of
+    ``more``, the same split at other seeds) and ``fid_seed_mean``."""
+    for k in ROWS:
+        if k in r:
+            fids = [r[k]["fid"], *(m[k]["fid"] for m in more)]
+            r[k]["fid_seeds"], r[k]["fid_seed_mean"] = fids, float(np.mean(fids))
+
+
+def fid_seed_table(r: dict, seeds: Sequence[int]) -> str:
+    rows = ["| FID at evaluator seed | " + " | ".join(str(s) for s in seeds) + " | mean |",
+            "| --- |" + " ---: |" * (len(seeds) + 1)]
+    for k in ROWS:
+        if k in r and "fid_seeds" in r[k]:
+            rows.append(f"| {k} | " + " | ".join(f"{f:.3f}" for f in r[k]["fid_seeds"]) + f" | {r[k]['fid_seed_mean']:.3f} |")
+    return "\n".join(rows)
+
+
 def markdown_table(r: dict) -> str:
     head = ("| | FID ↓ | R-prec. top-1 ↑ | top-2 ↑ | top-3 ↑ | matching dist. ↓ | diversity → | "
             "multimodality | motion energy (× real) | asymmetry (× real) | spread (× real) | novelty (× real) |")
@@ -263,6 +284,8 @@ def main(argv=None) -> int:
     ap.add_argument("--matcher", help="matcher folder (default: models/t2a_matcher)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--fid-repeats", type=int, default=10)
+    ap.add_argument("--fid-seeds", type=int, default=4,
+                    help="seeds (--seed, --seed + 1, ...) that FID is also taken at, and averaged (default 4; 1: --seed only)")
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -274,6 +297,10 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(args.threads)
     splits = ("test", "val") if args.split == "both" else (args.split,)
+    if args.fid_seeds < 1:
+        print(f"error: --fid-seeds must be at least 1, got {args.fid_seeds}", file=sys.stderr)
+        return 2
+    seeds = [args.seed + i for i in range(args.fid_seeds)]
     try:
         ds = load_dataset(args.data)
         matcher_path = Path(args.matcher) if args.matcher else models_dir() / "t2a_matcher"
@@ -286,6 +313,9 @@ def main(argv=None) -> int:
             models = {"retrieval": Text2Action.load(args.retrieval, data=args.data), **models}
         results = {sp: evaluate_split(ds, sp, matcher, models, args.samples, args.seed, args.fid_repeats)
                    for sp in splits}
+        for sp in splits:
+            more = [evaluate_split(ds, sp, matcher, models, args.samples, s, args.fid_repeats) for s in seeds[1:]]
+            add_fid_seeds(results[sp], more)
     except (DatasetError, ValueError, RuntimeError, ModelFileError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -300,11 +330,11 @@ def main(argv=None) -> int:
             (out / "quality.json").write_text(json.dumps(q, indent=1))
         plot_metrics(r, out / f"metrics_{sp}.png")
         md.append(f"### {sp} split ({r['caption_groups']} caption groups, {r['clips']} clips, {r['captions']} captions, "
-                  f"{args.samples} samples per caption)\n\n{markdown_table(r)}\n")
+                  f"{args.samples} samples per caption)\n\n{markdown_table(r)}\n\n{fid_seed_table(r, seeds)}\n")
     md.append(LEGEND + "\n")
     first = results[splits[0]]
     doc = {**{k: first[k] for k in ROWS if k in first}, "split": splits[0], "splits": results,
-           "settings": {"samples": args.samples, "seed": args.seed, "fid_repeats": args.fid_repeats,
+           "settings": {"samples": args.samples, "seed": args.seed, "fid_repeats": args.fid_repeats, "fid_seeds": seeds,
                         "candidates": 32, "diversity_pairs": 300, "matcher": _shown(matcher_path),
                         "matcher_val": matcher.meta.get("val_saved_checkpoint"),
                         **{k: _shown(models[k].path) for k in ("retrieval", "gan", "baseline") if k in models},

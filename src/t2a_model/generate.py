@@ -16,7 +16,7 @@ def main(argv=None) -> int:
     ap.add_argument("sentence")
     ap.add_argument("--samples", type=int, default=1, help="samples under different z (default 1)")
     ap.add_argument("--seed", type=int, default=None)
-    ap.add_argument("--model", default=None, help="'gan' (default), 'baseline', 'retrieval' (needs $T2A_DATA) or a model folder")
+    ap.add_argument("--model", default=None, help="default: the retrieval-augmented GAN where $T2A_DATA holds the dataset, else the paper's GAN; 'retrieval' (needs $T2A_DATA), 'gan', 'baseline' or a model folder")
     ap.add_argument("--out", help="write the (samples, 32, 24) float32 array here (.npy)")
     args = ap.parse_args(argv)
     from .checkpoint import ModelFileError
@@ -28,6 +28,8 @@ def main(argv=None) -> int:
     except (ValueError, ModelFileError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if getattr(model, "fallback", None):
+        print(f"warning: {model.fallback}", file=sys.stderr)
     if res.oov[0]:
         print(f"warning: words in no vocabulary, left out: {', '.join(res.oov[0])}", file=sys.stderr)
     if args.out:

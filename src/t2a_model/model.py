@@ -46,6 +46,9 @@ class T2AConfig:
     #: retrieval similarity: weight of the cosine of E's mean sentence states beside the lookup's
     #: (t2a_model.retrieval.ExemplarBank.use_states; 0: the lookup's similarity alone)
     state_weight: float = 0.0
+    #: retrieval: the clips of the most similar captions that a sample's exemplars are drawn from
+    #: (t2a_model.retrieval.ExemplarBank; a model saved without the field was trained with 10)
+    candidates: int = 10
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -56,7 +59,7 @@ class T2AConfig:
 
 
 #: the settings of a retrieval-augmented G that a training schedule sets (t2a_model.train.SCHEDULES)
-RETRIEVAL_FIELDS = ("k_exemplars", "compose", "warp_speed", "warp_offset", "blend_gain", "state_weight")
+RETRIEVAL_FIELDS = ("k_exemplars", "compose", "warp_speed", "warp_offset", "blend_gain", "state_weight", "candidates")
 
 
 def retrieval_config(cfg: T2AConfig, sched: dict) -> T2AConfig:

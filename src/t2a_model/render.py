@@ -171,7 +171,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sentences", nargs="+", help="several sentences under one fixed z (--seed): a row per sentence")
     ap.add_argument("--samples", type=int, help="z samples per sentence (default 3 for one sentence, 1 for --sentences)")
     ap.add_argument("--seed", type=int, default=0, help="z seed (default 0)")
-    ap.add_argument("--model", default=None, help="'gan' (default), 'baseline', 'retrieval' (needs $T2A_DATA) or a model folder")
+    ap.add_argument("--model", default=None, help="default: the retrieval-augmented GAN where $T2A_DATA holds the dataset, else the paper's GAN; 'retrieval' (needs $T2A_DATA), 'gan', 'baseline' or a model folder")
     ap.add_argument("--out", help="PNG of poses every 0.5 s")
     ap.add_argument("--gif", help="animated GIF of all frames")
     ap.add_argument("--azim", type=float, default=30.0, help="camera azimuth in degrees (0: front view; default 30)")
@@ -189,6 +189,8 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     try:
         model = Text2Action.load(args.model)
+        if getattr(model, "fallback", None):
+            print(f"warning: {model.fallback}", file=sys.stderr)
         if args.sentence is not None:
             acts = model.generate(args.sentence, args.samples or 3, seed=args.seed)
             rows = [(f"z #{k + 1}", a) for k, a in enumerate(acts)]

@@ -35,11 +35,17 @@ def mean_states(encoder, embedding, sentences: Sequence[str], batch: int = 256) 
     is the model's word vectors. A sentence without a known word gets zeros."""
     from .request import pad_batch
 
-    out = []
-    for i in range(0, len(sentences), batch):
-        e, mask = pad_batch([embedding.embed(s)[0] for s in sentences[i:i + batch]], embedding.dim)
-        out.append(masked_mean(encoder(e), mask))
-    return np.concatenate(out) if out else np.zeros((0, 0))
+    vecs = [embedding.embed(s)[0] for s in sentences]
+    order = np.argsort([len(v) for v in vecs], kind="stable")  # batches of like lengths: little padding
+    out = None
+    for i in range(0, len(order), batch):
+        idx = order[i:i + batch]
+        e, mask = pad_batch([vecs[j] for j in idx], embedding.dim)
+        m = masked_mean(encoder(e), mask)
+        if out is None:
+            out = np.empty((len(sentences), m.shape[1]))
+        out[idx] = m
+    return out if out is not None else np.zeros((0, 0))
 
 
 def masked_mean(h: np.ndarray, mask: np.ndarray) -> np.ndarray:

@@ -2,7 +2,10 @@
 
 The shipped models live in the repository's ``models/`` folder (or ``$T2A_MODELS``):
 
-* ``t2a_gan``: the Text2Action GAN (stage 2), the default;
+* ``t2a_retrieval``: the retrieval-augmented GAN, the default where the dataset is found (it edits
+  training clips of similar sentences, read from ``$T2A_DATA``); without the dataset the default is
+  the paper's GAN, and the loaded model's :attr:`Text2Action.fallback` says why;
+* ``t2a_gan``: the Text2Action GAN (stage 2) as the paper builds it;
 * ``t2a_baseline``: the stage-1 text-to-action network trained on likelihood alone
   (the Plappert et al.-style sequence-to-sequence baseline the paper compares with); it
   ignores z, so all its samples of one sentence are the same.
@@ -17,7 +20,8 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from .checkpoint import load_model_dir, load_vocabulary
+from . import DEFAULT_MODEL
+from .checkpoint import ModelFileError, load_model_dir, load_vocabulary
 from .fastgen import FastEncoder, FastGenerator
 from .model import sample_z
 from .request import Generation, check_encoding, check_request, check_sentence, pad_batch, unfamiliar_words
@@ -44,8 +48,15 @@ def models_dir() -> Path:
     return installed if not repo.is_dir() and installed.is_dir() else repo
 
 
+class DatasetNeeded(ValueError):
+    """The retrieval-augmented model cannot read its exemplars: the dataset is not there."""
+
+
 class Text2Action:
     """A loaded text-to-action model (GAN, retrieval-augmented GAN or baseline) ready to sample."""
+
+    #: why this model stands in for the default one (:data:`DEFAULT`), or None
+    fallback: str | None = None
 
     def __init__(self, path: Path, device: str = "cpu", data=None):
         self.path = Path(path)
@@ -61,10 +72,11 @@ class Text2Action:
             from .retrieval import ExemplarBank
 
             try:
-                self.bank = ExemplarBank.from_dataset(data, split_seed=int(self.meta.get("provenance", {}).get("split_seed", 0)))
+                self.bank = ExemplarBank.from_dataset(data, split_seed=int(self.meta.get("provenance", {}).get("split_seed", 0)),
+                                                      candidates=int(self.cfg.candidates))
             except DatasetError as exc:
-                raise ValueError(f"the retrieval-augmented model {self.path} edits training clips of similar "
-                                 f"sentences, read from the dataset ($T2A_DATA): {exc}") from None
+                raise DatasetNeeded(f"the retrieval-augmented model {self.path} edits training clips of similar "
+                                    f"sentences, read from the dataset ($T2A_DATA): {exc}") from None
             if self.cfg.state_weight:
                 self.bank.use_states(self.sentence_states, self.cfg.state_weight)
 
@@ -83,12 +95,18 @@ class Text2Action:
 
     @classmethod
     def load(cls, path: str | os.PathLike | None = None, device: str = "cpu", data=None) -> "Text2Action":
-        """``None`` or ``"gan"``: the shipped GAN; ``"baseline"``: the shipped baseline; ``"retrieval"``: the
-        retrieval-augmented GAN; ``"nearest"``: the caption lookup (:class:`t2a_model.nearest.NearestCaptions`);
-        else a folder. The lookup and the retrieval-augmented model read the training clips from ``data``
-        (default ``$T2A_DATA``)."""
-        if path is None:
-            path = "gan"
+        """``None`` or ``"default"``: the retrieval-augmented GAN where its dataset is found, else the
+        shipped GAN (its :attr:`fallback` says why); ``"gan"``: the shipped GAN; ``"baseline"``: the shipped
+        baseline; ``"retrieval"``: the retrieval-augmented GAN; ``"nearest"``: the caption lookup
+        (:class:`t2a_model.nearest.NearestCaptions`); else a folder. The lookup and the retrieval-augmented
+        model read the training clips from ``data`` (default ``$T2A_DATA``)."""
+        if path is None or path == DEFAULT_MODEL:
+            try:
+                return cls.load("retrieval", device, data)
+            except (DatasetNeeded, ModelFileError) as exc:
+                model = cls.load("gan", device, data)
+                model.fallback = f"the paper's GAN, not the default retrieval-augmented GAN: {exc}"
+                return model
         if path == NEAREST:
             from .nearest import NearestCaptions
 

@@ -39,7 +39,7 @@ from . import metrics, precision
 from .corpus import Corpus
 from .data import load_dataset, mean_first_pose, sentence_vocabulary
 from .embedding import PretrainedEmbedding
-from .model import Autoencoder, T2AConfig
+from .model import Autoencoder, T2AConfig, retrieval_config
 from .rundir import LossLog, export, load
 from .stages import run_stage1, run_stage2
 
@@ -68,10 +68,13 @@ SCHEDULES = {
 #: distance from its first exemplar, ``resid_max`` caps the free per-frame edit on top of the composition
 #: and exemplars retrieved by E's sentence states as well (``state_weight``), the blend's motion kept
 #: (``blend_gain``), a wider re-timing (``warp_speed``, ``warp_offset``) and a tighter cap on the free edit:
-#: the free edit costs realism, re-timing does not (models/MODEL_CARD.md)
-SCHEDULES["retrieval"] = dict(SCHEDULES["cpu"], epochs2=10, k_exemplars=3, compose=True, lr_g=3e-4, rec=0.0,
+#: the free edit costs realism, re-timing does not (models/MODEL_CARD.md); and the best-of-k pull toward
+#: the pair's own clip (``rec``: exemplars of other caption groups, so G learns which blend, re-timing and
+#: edit bring them toward a motion it was not shown) with 20 candidates
+SCHEDULES["retrieval"] = dict(SCHEDULES["cpu"], epochs2=4, k_exemplars=3, compose=True, lr_g=3e-4, rec=0.2,
                               match_g=0.3, novelty=1.0, novelty_min=0.09, novelty_max=0.13, resid=1.0, resid_max=0.015,
-                              state_weight=0.5, blend_gain=0.5, warp_speed=1.33, warp_offset=6.0, settle=())
+                              state_weight=0.5, blend_gain=0.5, warp_speed=1.33, warp_offset=6.0, candidates=20,
+                              settle=())
 
 
 def parse_args(argv=None):
@@ -180,7 +183,7 @@ def _setup(args, sched: dict, ds, run: Path, device) -> tuple[Autoencoder, Pretr
     if sched.get("k_exemplars"):
         from .retrieval import ExemplarBank
 
-        bank = ExemplarBank(train_clips)
+        bank = ExemplarBank(train_clips, candidates=retrieval_config(cfg, sched).candidates)
         train.attach_bank(bank, training=True)
         val.attach_bank(bank, training=False)
     info = {"schedule": args.schedule, **sched, "seed": args.seed, "split_seed": args.split_seed,

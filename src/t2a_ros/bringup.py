@@ -433,7 +433,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for the nodes (default: inherited)")
     ap.add_argument("--open-discovery", action="store_true",
                     help="discover peers on the subnet (default: this machine only)")
-    ap.add_argument("--model", default=None, help="language model: gan (default), baseline, retrieval (the retrieval-augmented GAN; needs $T2A_DATA), "
+    ap.add_argument("--model", default=None, help="language model: default (the retrieval-augmented GAN where $T2A_DATA holds the dataset, else the paper's GAN), retrieval (needs $T2A_DATA), gan, baseline, "
                     "nearest (the caption lookup; needs $T2A_DATA) or a model folder")
     ap.add_argument("--seed", type=int, default=None, help="language node seed (default -1: fresh noise)")
     ap.add_argument("--viewer", nargs="?", type=int, const=8080, default=None, metavar="PORT",

@@ -375,7 +375,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="python -m t2a_ros.demo", description=__doc__.split("\n\n")[0])
     ap.add_argument("sentence", nargs="?", default=DEFAULT_SENTENCE, help=f"default: {DEFAULT_SENTENCE!r}")
     ap.add_argument("--out", type=Path, default=Path("demo.gif"), help="the GIF to write (default demo.gif)")
-    ap.add_argument("--model", default=None, help="gan (default), baseline, retrieval or nearest (both need $T2A_DATA) or a model folder")
+    ap.add_argument("--model", default=None, help="default (the retrieval-augmented GAN where $T2A_DATA holds the dataset, else the paper's GAN), retrieval, gan, baseline, nearest (retrieval and nearest need $T2A_DATA) or a model folder")
     ap.add_argument("--seed", type=int, default=None, help="the language node's seed (default: fresh noise)")
     ap.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a random one of its own)")
     ap.add_argument("--fps", type=float, default=10.0, help="GIF frames per second (default 10)")

@@ -47,6 +47,7 @@ from rclpy.node import Node
 from std_msgs.msg import ColorRGBA, Float32MultiArray, String
 from visualization_msgs.msg import Marker, MarkerArray
 
+from t2a_model import DEFAULT_MODEL
 from t2a_model.pose import BONES, pose_to_joints
 from t2a_model.request import mostly_unfamiliar
 from t2a_ros.actions import action_type
@@ -103,9 +104,11 @@ class LanguageNode(Node):
         # value out of range, or a model that does not load, is refused with the reason (the
         # current model stays), and at start-up ends the node with exit code 2
         try:
-            self.declare_parameter("model", "gan", ParameterDescriptor(
-                description="'gan', 'baseline', 'retrieval' (the retrieval-augmented GAN, needs $T2A_DATA), 'nearest' "
-                            "(the caption lookup, needs $T2A_DATA) or a model folder"))
+            self.declare_parameter("model", DEFAULT_MODEL, ParameterDescriptor(
+                description=f"'{DEFAULT_MODEL}' (the retrieval-augmented GAN where $T2A_DATA holds the dataset, else "
+                            "the paper's GAN, with a warning), 'retrieval' (the retrieval-augmented GAN, needs $T2A_DATA), "
+                            "'gan' (the paper's), 'baseline', 'nearest' (the caption lookup, needs $T2A_DATA) or a "
+                            "model folder"))
             self.declare_parameter("seed", -1, _int_param(
                 "-1: a fresh z every request; else request k uses seed + k", -1, MAX_SEED))
             self.declare_parameter("num_samples", 1, _int_param(
@@ -162,6 +165,8 @@ class LanguageNode(Node):
         except (ModelFileError, ValueError, OSError, RuntimeError) as exc:
             raise ValueError(f"cannot load the text-to-action model {model!r}: {exc}") from None
         self.get_logger().info(f"loaded {loaded.kind} model from {loaded.path} in {time.perf_counter() - t0:.1f} s")
+        if getattr(loaded, "fallback", None):
+            self.get_logger().warning(f"model {model!r}: {loaded.fallback}")
         return loaded
 
     def on_set_parameters(self, params) -> SetParametersResult:
