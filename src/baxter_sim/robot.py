@@ -51,12 +51,13 @@ class Baxter:
     def __init__(self, with_collision: bool = True):
         urdf = str(baxter_urdf_path())
         if with_collision:
-            self.model, self.collision_model, self.visual_model = pin.buildModelsFromUrdf(
-                urdf, package_dirs=[str(package_share_dir())]
+            # the collision meshes only: the visual ones (unused here) took 4 s of every process's start
+            self.model, self.collision_model = pin.buildModelsFromUrdf(
+                urdf, package_dirs=[str(package_share_dir())], geometry_types=pin.GeometryType.COLLISION
             )
         else:
             self.model = pin.buildModelFromUrdf(urdf)
-            self.collision_model = self.visual_model = None
+            self.collision_model = None
         self.data = self.model.createData()
         names, lo, hi, vel, eff = [], [], [], [], []
         for jid in range(1, self.model.njoints):
