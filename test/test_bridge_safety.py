@@ -87,7 +87,7 @@ def test_retargeted_actions_pass_the_collision_check_in_a_few_ms(real_data):
 
     rt = Retargeter()
     files = sorted((real_data / "pose").glob("*.mat"))[::300][:6]
-    with BaxterSim() as sim:
+    with BaxterSim(visuals=False) as sim:  # as the bridge makes it
         sim.path_checker
         start = dict(zip(ARM_JOINTS, sim.positions(ARM_JOINTS)))
         got = []

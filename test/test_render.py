@@ -113,7 +113,7 @@ def recording():
     from baxter_sim.sim import BaxterSim
     from t2a_ros.demo import Recording
 
-    with BaxterSim(gui=False, gravity=False) as sim:
+    with BaxterSim(gui=False, gravity=False, visuals=False) as sim:  # its joints and start pose: nothing to draw
         names, q0 = sim.joint_names, sim.state().position
     poses = _wave_action()
     res = Retargeter().retarget_with_info(poses, start=dict(zip(names, q0)))

@@ -249,6 +249,27 @@ def test_self_contacts_reported(fresh):
     assert all(c.distance <= 0 for c in fresh.self_contacts())
 
 
+def test_without_visuals_the_physics_and_contacts_are_the_same_and_render_refuses(fresh):
+    """The bridge's sim loads no visual meshes: the same motion gives the same joint states, the same
+    self-contacts, and render() says why it cannot draw."""
+    tr = traj(["right_s0", "right_e1"], [[0.3, 1.0], [0.6, 1.6]], [0.4, 0.8])
+    with BaxterSim(visuals=False) as bare:
+        assert not bare.visuals and fresh.visuals
+        for s in (fresh, bare):
+            s.execute(tr)
+            s.run(1.0)
+        a, b = fresh.state(), bare.state()
+        np.testing.assert_allclose(b.position, a.position, atol=1e-9)
+        np.testing.assert_allclose(b.velocity, a.velocity, atol=1e-7)
+        crossed = {"right_s0": 1.5, "left_s0": -1.5}
+        for s in (fresh, bare):
+            s.reset(crossed)
+        assert {(c.link_a, c.link_b) for c in bare.self_contacts()} == {(c.link_a, c.link_b)
+                                                                       for c in fresh.self_contacts()} != set()
+        with pytest.raises(ValueError, match="visuals=False"):
+            render(bare, 16, 12)
+
+
 def test_start_pose_forms():
     assert resolve_pose("tucked")[LIMITS.index("left_e0")] == 3.0
     q = resolve_pose({"right_s0": 0.3})

@@ -79,16 +79,21 @@ class BaxterSim:
     Thread-safe: ``step``, ``execute``, ``state`` and friends take one lock, so a
     :class:`baxter_sim.runner.RealTimeRunner` thread can step while another thread sends
     trajectories.
+
+    ``visuals``: load the URDF's visual meshes, which :func:`baxter_sim.render.render` and the
+    GUI draw (4 s of the start-up here); without them the physics and the contacts are the same
+    (collision shapes only) and the robot cannot be rendered.
     """
 
     def __init__(self, *, gui: bool = False, time_step: float = DEFAULT_TIME_STEP,
                  start_pose: str | Mapping[str, float] | Sequence[float] = "neutral",
                  gravity: bool = True, gravity_compensation: bool = True,
-                 position_gain: float = POSITION_GAIN, velocity_gain: float = VELOCITY_GAIN):
+                 position_gain: float = POSITION_GAIN, velocity_gain: float = VELOCITY_GAIN, visuals: bool = True):
         if not (0 < time_step <= 0.05):
             raise ValueError(f"time_step must be in (0, 0.05] s, got {time_step}")
         self.lock = threading.RLock()
         self.time_step = float(time_step)
+        self.visuals = bool(visuals or gui)
         self.limits = joint_limits()
         self.joint_names: tuple[str, ...] = self.limits.names
         self.gravity_compensation = gravity_compensation
@@ -99,7 +104,8 @@ class BaxterSim:
         with captured_stdout(self.native_output):
             self._client = p.connect(p.GUI if gui else p.DIRECT)
             if self._client >= 0:
-                self.robot = p.loadURDF(str(resolved_urdf_path()), useFixedBase=True, physicsClientId=self._client)
+                self.robot = p.loadURDF(str(resolved_urdf_path()), useFixedBase=True, physicsClientId=self._client,
+                                        flags=0 if self.visuals else p.URDF_IGNORE_VISUAL_SHAPES)
         if self._client < 0:
             raise RuntimeError("pybullet could not connect" + (" to a GUI (is there a display?)" if gui else ""))
         c = self._client

@@ -145,8 +145,10 @@ class BridgeNode(Node):
             if self.get_parameter("use_sim_time").value and not self.sim_time:
                 raise ValueError(USE_SIM_TIME_REASON)
             start_pose = self._start_pose(self.get_parameter("start_pose").value)
+            # the bridge renders nothing: the visual meshes only for pybullet's window
             self.sim = BaxterSim(gui=bool(self.get_parameter("gui").value), start_pose=start_pose, time_step=time_step,
-                                 gravity_compensation=bool(self.get_parameter("gravity_compensation").value))
+                                 gravity_compensation=bool(self.get_parameter("gravity_compensation").value),
+                                 visuals=False)
             if self.check_collisions:
                 self.sim.load_path_checker()
         except (InvalidParameterValueException, InvalidParameterTypeException, ValueError, RuntimeError) as exc:
