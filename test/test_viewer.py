@@ -204,8 +204,13 @@ def browser(tmp_path):
     # the browser stands in for a user's, which draws on its own GPU: here SwiftShader draws the meshes on the same
     # two cores as the suite, so it runs niced (and its renderer and GPU processes with it); otherwise a frame of
     # software drawing can starve the bridge's physics thread, and the test would measure the test machine
+    # WebGL without antialiasing (multisampling): a frame of SwiftShader drawing took 10-14 s here with it, 2.6 s
+    # without, the same page and the same robot pixels but for its edges (each screenshot waits for a frame); the
+    # README's picture (T2A_VIEWER_SCREENSHOT) keeps it
+    no_aa = [] if os.environ.get("T2A_VIEWER_SCREENSHOT") else ["--webgl-antialiasing-mode=none",
+                                                                 "--webgl-msaa-sample-count=0"]
     proc = subprocess.Popen(["nice", "-n", "10", CHROMIUM, "--headless=new", "--no-sandbox", "--disable-gpu", "--use-gl=swiftshader",
-                             "--enable-unsafe-swiftshader", "--no-first-run", "--disable-extensions",
+                             "--enable-unsafe-swiftshader", "--no-first-run", "--disable-extensions", *no_aa,
                              "--window-size=1280,800", f"--remote-debugging-port={port}",
                              f"--user-data-dir={tmp_path / 'chromium-profile'}", "about:blank"],
                             stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
