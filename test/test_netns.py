@@ -171,11 +171,26 @@ class Bringup:
         return self.proc.returncode
 
 
+def _start_say(ns: str, *args: str) -> subprocess.Popen:
+    return subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "t2a_ros.say", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(), cwd=str(REPO))
+
+
+def _finish_say(proc: subprocess.Popen, t0: float, timeout: float) -> tuple[subprocess.CompletedProcess, float]:
+    """Wait for a ``say`` started at ``t0`` (monotonic); its result and how long it ran."""
+    try:
+        out, err = proc.communicate(timeout=max(timeout - (time.monotonic() - t0), 0.1))
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        raise
+    took = time.monotonic() - t0
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err), took
+
+
 def _say(ns: str, *args: str, timeout: float) -> tuple[subprocess.CompletedProcess, float]:
     t0 = time.monotonic()
-    p = subprocess.run(["ip", "netns", "exec", ns, sys.executable, "-m", "t2a_ros.say", *args],
-                       capture_output=True, text=True, timeout=timeout, env=_env(), cwd=str(REPO))
-    return p, time.monotonic() - t0
+    return _finish_say(_start_say(ns, *args), t0, timeout)
 
 
 @pytest.fixture(scope="module")
@@ -230,16 +245,20 @@ def test_default_localhost_discovery_hides_suite_from_other_host(netns, domain, 
     try:
         suite.wait_ready()
         assert "discovery LOCALHOST" in suite.output()
-        p, took = _say(netns.b, SENTENCE, "--open-discovery", "--domain-id", str(domain),
-                       "--wait", str(NO_SUITE_WAIT_S), "--timeout", "10", timeout=60)
+        t0 = time.monotonic()
+        far = _start_say(netns.b, SENTENCE, "--open-discovery", "--domain-id", str(domain),
+                         "--wait", str(NO_SUITE_WAIT_S), "--timeout", "10")
+        # the control, run while the other host's say waits its --wait out: on the suite's own host the same
+        # suite is there (a rejected sentence: exit 1)
+        near = _start_say(netns.a, "!!! ???", "--domain-id", str(domain), "--wait", "20", "--timeout", "10")
+        c, _ = _finish_say(near, t0, 60)
+        assert c.returncode == 1 and "rejected by t2a_language" in c.stdout, c.stdout + c.stderr
+        p, took = _finish_say(far, t0, 60)
         out = p.stdout + p.stderr
         assert p.returncode == 4, f"say exit {p.returncode} (4: no suite):\n{out}"
         assert "nothing subscribes to /t2a/sentence" in p.stderr and "/baxter/joint_states" in p.stderr, out
         assert took < NO_SUITE_WAIT_S + 15, f"say took {took:.1f} s to give up"
-        # the control: on the suite's own host the same suite is there (a rejected sentence: exit 1)
         assert suite.proc.poll() is None, suite.output()
-        c, _ = _say(netns.a, "!!! ???", "--domain-id", str(domain), "--wait", "20", "--timeout", "10", timeout=60)
-        assert c.returncode == 1 and "rejected by t2a_language" in c.stdout, c.stdout + c.stderr
     finally:
         code = suite.stop()
     assert code == 0, f"bringup exit {code}:\n{suite.output()}"
