@@ -97,6 +97,7 @@ class NodeProcess:
             [sys.executable, "-m", module, *args], stdout=self._log, stderr=subprocess.STDOUT,
             env={**os.environ, **(env or {})}, cwd=str(REPO), start_new_session=True,
         )
+        self._signalled = False
 
     @property
     def pid(self) -> int:
@@ -110,9 +111,15 @@ class NodeProcess:
     def alive(self) -> bool:
         return self.proc.poll() is None
 
+    def interrupt(self, sig=signal.SIGINT) -> None:
+        """Send ``sig`` once, without waiting (:func:`stop_all` stops several processes at once)."""
+        if self.proc.poll() is None and not self._signalled:
+            self.proc.send_signal(sig)
+            self._signalled = True
+
     def stop(self, sig=signal.SIGINT, timeout: float = 10.0) -> int:
         if self.proc.poll() is None:
-            self.proc.send_signal(sig)
+            self.interrupt(sig)
             try:
                 self.proc.wait(timeout)
             except subprocess.TimeoutExpired:
@@ -120,6 +127,15 @@ class NodeProcess:
                 self.proc.wait(5)
         self._log.close()
         return self.proc.returncode
+
+
+def stop_all(procs) -> None:
+    """Stop ``procs`` (NodeProcess) together: each gets its SIGINT before any is waited for."""
+    procs = list(procs)
+    for p in procs:
+        p.interrupt()
+    for p in procs:
+        p.stop()
 
 
 @pytest.fixture
@@ -133,5 +149,4 @@ def launch(tmp_path):
         return p
 
     yield _launch
-    for p in started:
-        p.stop()
+    stop_all(started)

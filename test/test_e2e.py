@@ -24,7 +24,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
-from conftest import REPO, NodeProcess, spin_until  # noqa: E402
+from conftest import REPO, NodeProcess, spin_until, stop_all  # noqa: E402
 from t2a_ros.status import STATUS_QOS, status_values  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -181,8 +181,7 @@ def suite(_rclpy_session, tmp_path_factory):
         node.destroy_publisher(poses)
         yield probe
     finally:
-        for p in procs.values():
-            p.stop()
+        stop_all(procs.values())
         ex.remove_node(node)
         node.destroy_node()
 

@@ -18,7 +18,7 @@ from action_msgs.msg import GoalStatus  # noqa: E402
 from rclpy.action import ActionClient  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from conftest import REPO, NodeProcess  # noqa: E402
+from conftest import REPO, NodeProcess, stop_all  # noqa: E402
 from t2a_ros.interface import JOINT_STATES_TOPIC, PERFORM_ACTION  # noqa: E402
 
 pytestmark = pytest.mark.ros
@@ -90,8 +90,7 @@ def suite(tmp_path_factory, _rclpy_session):
         yield c
     finally:
         c.node.destroy_node()
-        for p in procs:
-            p.stop()
+        stop_all(procs)
 
 
 def test_a_sentence_goal_goes_through_the_stages_in_order_and_succeeds(suite):
