@@ -250,22 +250,37 @@ def test_self_contacts_reported(fresh):
 
 
 def test_without_visuals_the_physics_and_contacts_are_the_same_and_render_refuses(fresh):
-    """The bridge's sim loads no visual meshes: the same motion gives the same joint states, the same
-    self-contacts, and render() says why it cannot draw."""
-    tr = traj(["right_s0", "right_e1"], [[0.3, 1.0], [0.6, 1.6]], [0.4, 0.8])
+    """The bridge's sim loads no visual meshes: every link's dynamics and collision shapes and every joint are
+    pybullet's same, so are the self-contacts, and render() says why it cannot draw. (Two new sims, with and
+    without, also step bit-identically; the module's sim has a history, so its states are not compared.)"""
+    import pybullet as pb
+
     with BaxterSim(visuals=False) as bare:
         assert not bare.visuals and fresh.visuals
-        for s in (fresh, bare):
-            s.execute(tr)
-            s.run(1.0)
-        a, b = fresh.state(), bare.state()
-        np.testing.assert_allclose(b.position, a.position, atol=1e-9)
-        np.testing.assert_allclose(b.velocity, a.velocity, atol=1e-7)
+        links = range(-1, pb.getNumJoints(fresh.robot, physicsClientId=fresh.client))
+        assert pb.getNumJoints(bare.robot, physicsClientId=bare.client) == len(links) - 1
+
+        def model(s):
+            c = s.client
+            return ([pb.getDynamicsInfo(s.robot, k, physicsClientId=c) for k in links],
+                    [pb.getCollisionShapeData(s.robot, k, physicsClientId=c) for k in links],
+                    [pb.getJointInfo(s.robot, k, physicsClientId=c) for k in links if k >= 0])
+
+        assert model(bare) == model(fresh)
+        def meshes(s):  # the visual shapes' mesh files (without visuals pybullet shows the collision shapes)
+            return {v[4].rsplit(b"/", 1)[-1] for v in pb.getVisualShapeData(s.robot, physicsClientId=s.client)}
+
+        assert b"PEDESTAL.DAE" in meshes(fresh) and b"PEDESTAL.DAE" not in meshes(bare)  # the pedestal's visual mesh
         crossed = {"right_s0": 1.5, "left_s0": -1.5}
         for s in (fresh, bare):
             s.reset(crossed)
-        assert {(c.link_a, c.link_b) for c in bare.self_contacts()} == {(c.link_a, c.link_b)
-                                                                       for c in fresh.self_contacts()} != set()
+        pairs = {(c.link_a, c.link_b) for c in bare.self_contacts()}
+        assert pairs and pairs == {(c.link_a, c.link_b) for c in fresh.self_contacts()}
+        tr = traj(["right_s0", "right_e1"], [[0.3, 1.0], [0.6, 1.6]], [0.4, 0.8])
+        bare.reset("neutral")
+        bare.execute(tr)
+        bare.run(1.0)
+        np.testing.assert_allclose(bare.positions(["right_s0", "right_e1"]), [0.6, 1.6], atol=0.01)
         with pytest.raises(ValueError, match="visuals=False"):
             render(bare, 16, 12)
 

@@ -79,7 +79,7 @@ def render(sim, width: int = 320, height: int = 240, view: View = FRONT,
     if width < 1 or height < 1:
         raise ValueError(f"image size must be positive, got {width}x{height}")
     if not sim.visuals:
-        raise ValueError("this BaxterSim was made with visuals=False: it has no meshes to render")
+        raise ValueError("this BaxterSim was made with visuals=False: it has not loaded the robot's visual meshes")
     vm, pm = _matrices(view, width / height)
     lit = {}
     if light is not None:

@@ -51,7 +51,7 @@ class Baxter:
     def __init__(self, with_collision: bool = True):
         urdf = str(baxter_urdf_path())
         if with_collision:
-            # the collision meshes only: the visual ones (unused here) took 4 s of every process's start
+            # the collision meshes only: nothing here uses the visual ones, which cost 4 s to load
             self.model, self.collision_model = pin.buildModelsFromUrdf(
                 urdf, package_dirs=[str(package_share_dir())], geometry_types=pin.GeometryType.COLLISION
             )

@@ -82,7 +82,7 @@ class BaxterSim:
 
     ``visuals``: load the URDF's visual meshes, which :func:`baxter_sim.render.render` and the
     GUI draw (4 s of the start-up here); without them the physics and the contacts are the same
-    (collision shapes only) and the robot cannot be rendered.
+    (pybullet's are the collision shapes') and :func:`~baxter_sim.render.render` refuses.
     """
 
     def __init__(self, *, gui: bool = False, time_step: float = DEFAULT_TIME_STEP,
