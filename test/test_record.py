@@ -93,16 +93,31 @@ def test_record_a_real_run_and_read_it_back(launch, ros_node, tmp_path):
     def up():
         return (len(probe.got["/baxter/joint_states"]) > 10 and probe.pub.get_subscription_count() >= 2
                 and ros_node.count_publishers("/t2a/status") >= 3 and "loaded" in nodes["language_node"].output()
-                and "recording 6 topics" in rec.output() and probe.recorder_subscribed())
+                and "recording 6 topics" in rec.output() and probe.recorder_subscribed()
+                # downstream too (retarget and recorder; bridge and recorder), as the test hears the graph
+                and ros_node.count_subscribers("/t2a/pose_sequence") >= 2
+                and ros_node.count_subscribers("/baxter/joint_trajectory") >= 2)
 
     ok = spin_until(ros_node, lambda: up() or not all(p.alive() for p in (*nodes.values(), rec)), 45)
     assert ok and rec.alive() and all(p.alive() for p in nodes.values()), "\n".join(
         f"--- {p.module}:\n{p.output()[-2000:]}" for p in (*nodes.values(), rec))
     spin_until(ros_node, lambda: False, 0.5)  # the recorder's readers matched to every writer
     wall0 = time.time_ns()
-    probe.pub.publish(String(data=SENTENCE))
-    assert spin_until(ros_node, lambda: probe.stage("baxter_bridge", "done") or probe.stage("t2a_language", "rejected"),
-                      40), "no done status from the bridge:\n" + nodes["bridge_node"].output()[-2000:]
+
+    def no_retarget() -> int:  # the language node's graph had not seen the retarget node yet (a young suite)
+        return sum(m.name == "t2a_language" and "no t2a_retarget node is running" in status_values(m).get("reason", "")
+                   for m in probe.got["/t2a/status"])
+
+    sent = 0
+    while sent < 5:  # sent again (each after a second) only while the language node says there is no retarget node
+        probe.pub.publish(String(data=SENTENCE))
+        sent += 1
+        assert spin_until(ros_node, lambda: probe.stage("baxter_bridge", "done") or probe.stage("t2a_language", "rejected")
+                          or no_retarget() >= sent, 40), \
+            "no done status from the bridge:\n" + nodes["bridge_node"].output()[-2000:]
+        if no_retarget() < sent:
+            break
+        spin_until(ros_node, lambda: False, 1.0)
     assert probe.stage("baxter_bridge", "done"), [status_values(m) for m in probe.got["/t2a/status"]]
     # say, a new process, publishes once every subscriber the graph lists is matched (the recorder too: the topic
     # is volatile, and say used to publish once the language node alone had matched: 1 of 2 sentences was lost)
@@ -131,7 +146,7 @@ def test_record_a_real_run_and_read_it_back(launch, ros_node, tmp_path):
     # say's sentence: on the topic (after every listed subscriber, the recorder too, matched), or as a Perform goal
     # where the language node serves the action, whose request the recorded statuses carry
     recorded = [d.data for _, d in msgs["/t2a/sentence"]]
-    assert recorded in ([SENTENCE, SAID], [SENTENCE]), recorded
+    assert recorded in ([SENTENCE] * sent + [SAID], [SENTENCE] * sent), recorded
     assert SAID in recorded or any(d.name == "t2a_language" and {kv.key: kv.value for kv in d.values}.get("sentence")
                                    == SAID for _, d in msgs["/t2a/status"]), recorded
     poses = next(d for _, d in msgs["/t2a/pose_sequence"])
