@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from . import DEFAULT_MODEL
+from .blas import one_blas_thread
 from .checkpoint import ModelFileError, load_model_dir, load_vocabulary
 from .fastgen import FastEncoder, FastGenerator
 from .model import sample_z
@@ -80,9 +81,10 @@ class Text2Action:
             if self.cfg.state_weight:
                 self.bank.use_states(self.sentence_states, self.cfg.state_weight)
 
+    @one_blas_thread()
     def sentence_states(self, sentences: Sequence[str]) -> np.ndarray:
         """(len(sentences), n): E's states averaged over each sentence's words (the retrieval's sentence
-        state, :func:`t2a_model.retrieval.mean_states`)."""
+        state, :func:`t2a_model.retrieval.mean_states`), with one BLAS thread (:mod:`t2a_model.blas`)."""
         from .retrieval import mean_states
 
         if self._fast is not None:
@@ -123,6 +125,7 @@ class Text2Action:
         return e, tokens, oov
 
     @torch.inference_mode()
+    @one_blas_thread()  # NumPy's small matrices: one BLAS thread (t2a_model.blas), the caller's restored after
     def generate_with_info(self, sentence: str | Sequence[str], num_samples: int = 1, seed: int | None = None) -> Generation:
         sentences, single = check_request(sentence, num_samples)
         encoded = [self.encode(s) for s in sentences]

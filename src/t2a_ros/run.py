@@ -78,7 +78,8 @@ def spin_node(factory: Callable[[], "rclpy.node.Node"], args=None, name: str | N
     name already runs on the domain on this machine, nothing is built and the exit code is 3, with the reason.
 
     A node's long work (a generation, a retargeting, a trajectory check) runs on a
-    :class:`LatestWork` thread of its own, so the executor only reads messages.
+    :class:`LatestWork` thread of its own, so the executor only reads messages; NumPy's BLAS runs on
+    one thread in the whole process (:func:`t2a_model.blas.program_one_blas_thread`).
 
     SIGTERM is treated like Ctrl-C, so a parent (the bring-up, a test) can stop a node
     and it exits with code 0, destroying its node and leaving nothing behind -- also
@@ -104,6 +105,15 @@ def spin_node(factory: Callable[[], "rclpy.node.Node"], args=None, name: str | N
 
     signal.signal(signal.SIGTERM, _term)
     signal.signal(signal.SIGINT, _term)
+    # one BLAS thread for the node's small matrices, set here in the main thread (OpenBLAS ignores a
+    # worker thread's setting once the main thread has made one, see t2a_model.blas); restored on return
+    from t2a_model.blas import program_one_blas_thread
+
+    with program_one_blas_thread():
+        return _spin(factory, args, name, building, stop)
+
+
+def _spin(factory, args, name, building, stop) -> int:
     rclpy.init(args=args)
     node = None
     code = 0

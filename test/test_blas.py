@@ -1,0 +1,120 @@
+"""Generation and the retrieval's sentence states run with one BLAS thread (t2a_model.blas), and the
+caller's BLAS threads are given back afterwards: after a call, after an error, and when the limit is
+held by nested or concurrent callers. Checked with threadpoolctl's report inside the real encoder and
+generator calls of the shipped GAN (wrapped to look, not replaced)."""
+
+import threading
+
+import pytest
+import scipy.linalg  # noqa: F401  (SciPy's own OpenBLAS is loaded: the limit must cover it too)
+from threadpoolctl import threadpool_info, threadpool_limits
+
+from t2a_model.blas import one_blas_thread
+from t2a_model.sample import models_dir
+
+pytestmark = pytest.mark.skipif(not (models_dir() / "t2a_gan" / "model.safetensors").is_file(),
+                                reason=f"no shipped model in {models_dir()}")
+
+
+def blas_threads() -> list[int]:
+    return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+
+class Looking:
+    """Calls the real twin (encoder or generator) and records the BLAS threads in force during each call."""
+
+    def __init__(self, part):
+        self.part, self.seen = part, []
+
+    def __call__(self, *a, **kw):
+        self.seen.append(blas_threads())
+        return self.part(*a, **kw)
+
+
+@pytest.fixture(scope="module")
+def gan():
+    from t2a_model import Text2Action
+
+    return Text2Action.load()
+
+
+@pytest.fixture
+def looking(gan):
+    real = gan._fast
+    enc, gen = Looking(real[0]), Looking(real[1])
+    gan._fast = (enc, gen)
+    yield enc, gen
+    gan._fast = real
+
+
+@pytest.fixture
+def caller_two_threads():
+    """The caller runs with 2 BLAS threads (OpenBLAS's default on 2 cores), so that 1 inside is the limit's."""
+    with threadpool_limits(limits=2, user_api="blas"):
+        if set(blas_threads()) != {2}:
+            pytest.skip(f"cannot give NumPy's and SciPy's BLAS 2 threads here: {threadpool_info()}")
+        yield
+
+
+def test_generation_and_sentence_states_run_with_one_blas_thread_and_restore_the_callers(gan, looking,
+                                                                                        caller_two_threads):
+    enc, gen = looking
+    gan.generate("a woman drinks a coffee", 16, seed=0)
+    gan.generate(["a man walks", "a person plays the violin"], 3, seed=1)
+    assert set(blas_threads()) == {2}  # the caller's setting is back
+    gan.sentence_states(["a man walks", "a girl is dancing"])  # Text2Action.load's states of the captions
+    assert set(blas_threads()) == {2}
+    assert len(enc.seen) == 3 and len(gen.seen) == 2  # the twins did run, and were seen
+    assert all(set(s) == {1} for s in enc.seen + gen.seen), (enc.seen, gen.seen)
+
+
+def test_the_callers_blas_threads_come_back_after_an_error(gan, looking, caller_two_threads):
+    enc, _ = looking
+    with pytest.raises(ValueError):
+        gan.generate("a man walks", 0)
+    with pytest.raises(ValueError):
+        gan.generate("", 1)
+    assert set(blas_threads()) == {2}
+    gan.generate("a man walks", 1, seed=0)
+    assert [set(s) for s in enc.seen] == [{1}]
+
+
+def test_nested_uses_keep_the_limit_until_the_outermost_leaves(gan, looking, caller_two_threads):
+    enc, _ = looking
+    with one_blas_thread():
+        assert set(blas_threads()) == {1}
+        gan.generate("a woman drinks a coffee", 1, seed=0)
+        assert set(blas_threads()) == {1}  # the inner end did not give the caller's 2 back
+    assert set(blas_threads()) == {2}
+    assert [set(s) for s in enc.seen] == [{1}]
+
+
+def test_the_nodes_work_threads_run_with_one_blas_thread(gan, looking, caller_two_threads):
+    """The nodes generate and retarget on worker threads (t2a_ros.run.LatestWork), where OpenBLAS ignores a
+    thread count set by the worker once the main thread has set one (as the caller here did): the nodes'
+    entry point, spin_node, limits the whole process from the main thread, and gives the setting back."""
+    import signal
+
+    from t2a_ros.run import spin_node
+
+    enc, _ = looking
+    seen = []
+
+    def work():
+        seen.append(blas_threads())
+        gan.generate("a man walks", 2, seed=0)
+
+    def factory():  # what a node's constructor does: start its work thread
+        t = threading.Thread(target=work)
+        t.start()
+        t.join(60)
+        raise SystemExit(7)
+
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        assert spin_node(factory) == 7
+    finally:
+        for s, h in handlers.items():
+            signal.signal(s, h)
+    assert [set(s) for s in seen] == [{1}] and [set(s) for s in enc.seen] == [{1}], (seen, enc.seen)
+    assert set(blas_threads()) == {2}  # the caller's setting is back after the node
