@@ -228,3 +228,18 @@ def test_demo_gif_is_wide_small_and_in_step(recording, tmp_path):
     expected = (recording.t_end - recording.t_exec + 1.2) * fps / speed
     assert abs(n - expected) <= 1.5
     assert out.stat().st_size < 3e6 * n / 60  # at most 3 MB for the longest GIF (120 frames at 10 fps)
+
+
+def test_the_demo_names_the_model_that_generated_the_action():
+    """The GIF's skeleton panel and caption say which model made the action, as the language node's
+    'generated' status for the sentence says (the default falls back to the paper's GAN without the dataset)."""
+    from t2a_ros.demo import _model_kind, model_title
+    from t2a_ros.interface import LANGUAGE_NODE, RETARGET_NODE
+    from t2a_ros.say import Event, Outcome
+
+    said = Outcome("a man walks", events=[Event(1.0, RETARGET_NODE, "retargeted", "", {"model": "no"}),
+                                          Event(0.5, LANGUAGE_NODE, "generated", "generated 32 frames", {"model": "retrieval"})])
+    assert _model_kind(said) == "retrieval"
+    assert _model_kind(Outcome("a man walks")) == ""
+    assert [model_title(k) for k in ("retrieval", "gan", "nearest", "FOLDER", "")] == [
+        "retrieval-augmented GAN", "GAN", "caption lookup", "FOLDER", "model"]

@@ -68,6 +68,24 @@ class Recording:
     point_times: np.ndarray  #: time_from_start of every trajectory point, s
     frame_offset: int  #: index of pose frame 0 among the points
     summary: str = ""
+    model: str = ""  #: the kind of model that generated it (the language node's status), e.g. "retrieval"
+
+
+#: what the skeleton panel and the caption call each kind of model (Text2Action.kind)
+MODEL_TITLES = {"retrieval": "retrieval-augmented GAN", "gan": "GAN", "baseline": "baseline", "nearest": "caption lookup"}
+
+
+def model_title(kind: str) -> str:
+    """What the GIF calls the model of ``kind`` (an unknown kind by its name; none said: "model")."""
+    return MODEL_TITLES.get(kind, kind or "model")
+
+
+def _model_kind(o) -> str:
+    """The model kind in the language node's 'generated' status for the sentence (empty if none said)."""
+    from t2a_ros.interface import LANGUAGE_NODE
+
+    return next((ev.values.get("model", "") for ev in o.events
+                 if ev.node == LANGUAGE_NODE and ev.stage == "generated"), "")
 
 
 def record(sentence: str, *, model: str | None, seed: int | None, domain_id: int | None,
@@ -129,7 +147,7 @@ def record(sentence: str, *, model: str | None, seed: int | None, domain_id: int
         states = [(t, q) for t, q in follower.states if len(q) == len(follower.joint_names)]
         return Recording(sentence, follower.joint_names, np.array([t for t, _ in states]),
                          np.array([q for _, q in states]), poses[0], t_exec, t_end, point_times,
-                         max(0, len(point_times) - frames), o.summary())
+                         max(0, len(point_times) - frames), o.summary(), _model_kind(o))
     finally:
         if follower is not None:
             follower.close()
@@ -240,7 +258,7 @@ def stage_at(rec: Recording, t: float) -> str:
 
 
 STAGE_COLORS = {"generated": (52, 101, 164), "executing": (214, 110, 20), "done": (46, 139, 87)}
-STAGE_TEXT = {"generated": "the GAN generated 3.2 s of human motion; the robot is about to start",
+STAGE_TEXT = {"generated": "the {model} generated 3.2 s of human motion; the robot is about to start",
               "executing": "Baxter executes the retargeted action, slowed to its joint speed limits",
               "done": "the trajectory has ended"}
 
@@ -265,6 +283,7 @@ class DemoFrames:
         from t2a_model.pose import pose_to_joints
 
         self.rec, self.sim, self.speed = rec, sim, speed  # speed: the playback's, for the caption
+        self.model_title = model_title(rec.model)
         self.t0, self.t1 = rec.t_exec - 0.6, rec.t_end + 0.6
         self.order = [rec.joint_names.index(nm) for nm in sim.joint_names]
         w, h = ROBOT_SIZE
@@ -325,14 +344,14 @@ class DemoFrames:
         bw = d.textlength(stage.upper(), font=f[13]) + 16
         d.rounded_rectangle([14, 40, 14 + bw, 60], radius=5, fill=color)
         d.text((22, 43), stage.upper(), fill=(255, 255, 255), font=f[13])
-        d.text((24 + bw, 42), STAGE_TEXT[stage], fill=(70, 70, 70), font=f[15])
+        d.text((24 + bw, 42), STAGE_TEXT[stage].format(model=self.model_title), fill=(70, 70, 70), font=f[15])
         clock = f"t = {min(max(0.0, tau), rec.t_end - rec.t_exec):4.1f} s  of {rec.t_end - rec.t_exec:.1f} s"
         d.text((W - 14 - d.textlength(clock, font=f[22]), 8), clock, fill=(20, 20, 20), font=f[22])
         note = "robot time" + (f", played x{self.speed:.1f}" if self.speed > 1 else "")
         d.text((W - 14 - d.textlength(note, font=f[13]), 44), note, fill=(110, 110, 110), font=f[13])
         y = CAPTION_HEIGHT + 8
         d.text((12, y), "Baxter (pybullet), three-quarter view", fill=(90, 90, 90), font=f[13])
-        d.text((w + 12, y), "generated human action (GAN), same view", fill=(90, 90, 90), font=f[13])
+        d.text((w + 12, y), f"generated human action ({self.model_title}), same view", fill=(90, 90, 90), font=f[13])
         frames = len(rec.poses)
         label = f"pose frame {k + 1} / {frames}  ({k / 10:.1f} s of {frames / 10:.1f} s)"
         d.text((w + 12, CAPTION_HEIGHT + h - 22), label, fill=(90, 90, 90), font=f[13])
