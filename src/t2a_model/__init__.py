@@ -6,9 +6,7 @@ No ROS here. ``t2a_model.data`` and ``t2a_model.pose`` import numpy only; the ne
 
 __all__ = ["Text2Action", "DEFAULT_MODEL"]
 
-#: the model name that stands for the default (``Text2Action.load()``, the language node's ``model``): the
-#: retrieval-augmented GAN where the dataset is found, else the paper's GAN (t2a_model.sample)
-DEFAULT_MODEL = "default"
+from .names import DEFAULT_MODEL
 
 
 def __getattr__(name):

@@ -20,7 +20,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from . import DEFAULT_MODEL
+from .names import DEFAULT_MODEL
 from .blas import one_blas_thread
 from .checkpoint import ModelFileError, load_model_dir, load_vocabulary
 from .fastgen import FastEncoder, FastGenerator
