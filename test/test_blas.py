@@ -1,7 +1,7 @@
 """Generation and the retrieval's sentence states run with one BLAS thread (t2a_model.blas), and the
 caller's BLAS threads are given back afterwards: after a call, after an error, and when the limit is
 held by nested or concurrent callers. Checked with threadpoolctl's report inside the real encoder and
-generator calls of the shipped GAN (wrapped to look, not replaced)."""
+generator calls of the default model (wrapped to look, not replaced)."""
 
 import threading
 
@@ -32,19 +32,21 @@ class Looking:
 
 
 @pytest.fixture(scope="module")
-def gan():
+def model():
+    """The default model (the retrieval-augmented GAN with the dataset, else the paper's GAN): both sample
+    through the NumPy twins."""
     from t2a_model import Text2Action
 
     return Text2Action.load()
 
 
 @pytest.fixture
-def looking(gan):
-    real = gan._fast
+def looking(model):
+    real = model._fast
     enc, gen = Looking(real[0]), Looking(real[1])
-    gan._fast = (enc, gen)
+    model._fast = (enc, gen)
     yield enc, gen
-    gan._fast = real
+    model._fast = real
 
 
 @pytest.fixture
@@ -56,40 +58,40 @@ def caller_two_threads():
         yield
 
 
-def test_generation_and_sentence_states_run_with_one_blas_thread_and_restore_the_callers(gan, looking,
+def test_generation_and_sentence_states_run_with_one_blas_thread_and_restore_the_callers(model, looking,
                                                                                         caller_two_threads):
     enc, gen = looking
-    gan.generate("a woman drinks a coffee", 16, seed=0)
-    gan.generate(["a man walks", "a person plays the violin"], 3, seed=1)
+    model.generate("a woman drinks a coffee", 16, seed=0)
+    model.generate(["a man walks", "a person plays the violin"], 3, seed=1)
     assert set(blas_threads()) == {2}  # the caller's setting is back
-    gan.sentence_states(["a man walks", "a girl is dancing"])  # Text2Action.load's states of the captions
+    model.sentence_states(["a man walks", "a girl is dancing"])  # Text2Action.load's states of the captions
     assert set(blas_threads()) == {2}
     assert len(enc.seen) == 3 and len(gen.seen) == 2  # the twins did run, and were seen
     assert all(set(s) == {1} for s in enc.seen + gen.seen), (enc.seen, gen.seen)
 
 
-def test_the_callers_blas_threads_come_back_after_an_error(gan, looking, caller_two_threads):
+def test_the_callers_blas_threads_come_back_after_an_error(model, looking, caller_two_threads):
     enc, _ = looking
     with pytest.raises(ValueError):
-        gan.generate("a man walks", 0)
+        model.generate("a man walks", 0)
     with pytest.raises(ValueError):
-        gan.generate("", 1)
+        model.generate("", 1)
     assert set(blas_threads()) == {2}
-    gan.generate("a man walks", 1, seed=0)
+    model.generate("a man walks", 1, seed=0)
     assert [set(s) for s in enc.seen] == [{1}]
 
 
-def test_nested_uses_keep_the_limit_until_the_outermost_leaves(gan, looking, caller_two_threads):
+def test_nested_uses_keep_the_limit_until_the_outermost_leaves(model, looking, caller_two_threads):
     enc, _ = looking
     with one_blas_thread():
         assert set(blas_threads()) == {1}
-        gan.generate("a woman drinks a coffee", 1, seed=0)
+        model.generate("a woman drinks a coffee", 1, seed=0)
         assert set(blas_threads()) == {1}  # the inner end did not give the caller's 2 back
     assert set(blas_threads()) == {2}
     assert [set(s) for s in enc.seen] == [{1}]
 
 
-def test_the_nodes_work_threads_run_with_one_blas_thread(gan, looking, caller_two_threads):
+def test_the_nodes_work_threads_run_with_one_blas_thread(model, looking, caller_two_threads):
     """The nodes generate and retarget on worker threads (t2a_ros.run.LatestWork), where OpenBLAS ignores a
     thread count set by the worker once the main thread has set one (as the caller here did): the nodes'
     entry point, spin_node, limits the whole process from the main thread, and gives the setting back."""
@@ -102,7 +104,7 @@ def test_the_nodes_work_threads_run_with_one_blas_thread(gan, looking, caller_tw
 
     def work():
         seen.append(blas_threads())
-        gan.generate("a man walks", 2, seed=0)
+        model.generate("a man walks", 2, seed=0)
 
     def factory():  # what a node's constructor does: start its work thread
         t = threading.Thread(target=work)
