@@ -209,7 +209,11 @@ def browser(tmp_path):
     # README's picture (T2A_VIEWER_SCREENSHOT) keeps it
     no_aa = [] if os.environ.get("T2A_VIEWER_SCREENSHOT") else ["--webgl-antialiasing-mode=none",
                                                                  "--webgl-msaa-sample-count=0"]
-    proc = subprocess.Popen(["nice", "-n", "10", CHROMIUM, "--headless=new", "--no-sandbox", "--disable-gpu", "--use-gl=swiftshader",
+    # and on one core of those the suite may use (its processes share that core and keep the other): niced alone,
+    # its renderer and GPU processes together still took 1-2 cores, and the bridge fell to 75 Hz (1 CI run of 4)
+    cpus = sorted(os.sched_getaffinity(0))
+    pin = ["taskset", "-c", str(cpus[-1])] if len(cpus) > 1 and shutil.which("taskset") else []
+    proc = subprocess.Popen([*pin, "nice", "-n", "10", CHROMIUM, "--headless=new", "--no-sandbox", "--disable-gpu", "--use-gl=swiftshader",
                              "--enable-unsafe-swiftshader", "--no-first-run", "--disable-extensions", *no_aa,
                              "--window-size=1280,800", f"--remote-debugging-port={port}",
                              f"--user-data-dir={tmp_path / 'chromium-profile'}", "about:blank"],
