@@ -91,32 +91,60 @@ def test_nested_uses_keep_the_limit_until_the_outermost_leaves(model, looking, c
     assert [set(s) for s in enc.seen] == [{1}]
 
 
-def test_the_nodes_work_threads_run_with_one_blas_thread(model, looking, caller_two_threads):
+#: a node's process: the caller's 2 BLAS threads set in the main thread, then spin_node with a "node" whose
+#: constructor generates on a worker thread (as t2a_ros.run.LatestWork does), the default model's encoder twin
+#: wrapped to look
+NODE_PROCESS = """
+import json, threading
+import scipy.linalg
+from threadpoolctl import threadpool_info, threadpool_limits
+from t2a_model import Text2Action
+from t2a_ros.run import spin_node
+
+def blas():
+    return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+model = Text2Action.load()
+enc, seen, enc_seen = model._fast[0], [], []
+
+def looking(*a, **kw):
+    enc_seen.append(blas())
+    return enc(*a, **kw)
+
+model._fast = (looking, model._fast[1])
+
+def work():
+    seen.append(blas())
+    model.generate("a man walks", 2, seed=0)
+
+def factory():
+    t = threading.Thread(target=work)
+    t.start()
+    t.join(60)
+    raise SystemExit(7)
+
+with threadpool_limits(limits=2, user_api="blas"):
+    before = blas()
+    code = spin_node(factory)
+    after = blas()
+print(json.dumps(dict(before=before, code=code, seen=seen, enc=enc_seen, after=after)))
+"""
+
+
+def test_the_nodes_work_threads_run_with_one_blas_thread():
     """The nodes generate and retarget on worker threads (t2a_ros.run.LatestWork), where OpenBLAS ignores a
     thread count set by the worker once the main thread has set one (as the caller here did): the nodes'
-    entry point, spin_node, limits the whole process from the main thread, and gives the setting back."""
-    import signal
+    entry point, spin_node, limits the whole process from the main thread, and gives the setting back. In a
+    process of its own, as a node runs (spin_node initialises rclpy, which this test session may hold)."""
+    import json
+    import subprocess
+    import sys
 
-    from t2a_ros.run import spin_node
-
-    enc, _ = looking
-    seen = []
-
-    def work():
-        seen.append(blas_threads())
-        model.generate("a man walks", 2, seed=0)
-
-    def factory():  # what a node's constructor does: start its work thread
-        t = threading.Thread(target=work)
-        t.start()
-        t.join(60)
-        raise SystemExit(7)
-
-    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        assert spin_node(factory) == 7
-    finally:
-        for s, h in handlers.items():
-            signal.signal(s, h)
-    assert [set(s) for s in seen] == [{1}] and [set(s) for s in enc.seen] == [{1}], (seen, enc.seen)
-    assert set(blas_threads()) == {2}  # the caller's setting is back after the node
+    out = subprocess.run([sys.executable, "-c", NODE_PROCESS], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stdout + out.stderr
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    if set(r["before"]) != {2}:
+        pytest.skip(f"cannot give NumPy's and SciPy's BLAS 2 threads here: {r['before']}")
+    assert r["code"] == 7
+    assert [set(s) for s in r["seen"]] == [{1}] and [set(s) for s in r["enc"]] == [{1}], (r["seen"], r["enc"])
+    assert set(r["after"]) == {2}  # the caller's setting is back after the node

@@ -15,7 +15,7 @@ left 2 in force, reported and used). The nodes do their generation and retargeti
 (``t2a_ros.run.LatestWork``), so their entry point takes the process-wide :func:`program_one_blas_thread`
 in the main thread: a program's choice, made by the program, never by this library on its own.
 
-Imports numpy and threadpoolctl only (used by ``baxter_sim`` too, which imports no torch).
+Imports numpy and threadpoolctl only (every node takes it through ``t2a_ros.run``, the bridge too, which imports no torch).
 """
 
 from __future__ import annotations

@@ -20,11 +20,11 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from .names import DEFAULT_MODEL
 from .blas import one_blas_thread
 from .checkpoint import ModelFileError, load_model_dir, load_vocabulary
 from .fastgen import FastEncoder, FastGenerator
 from .model import sample_z
+from .names import DEFAULT_MODEL
 from .request import Generation, check_encoding, check_request, check_sentence, pad_batch, unfamiliar_words
 from .pose import normalize_pose
 
@@ -56,7 +56,7 @@ class DatasetNeeded(ValueError):
 class Text2Action:
     """A loaded text-to-action model (GAN, retrieval-augmented GAN or baseline) ready to sample."""
 
-    #: why this model stands in for the default one (:data:`DEFAULT`), or None
+    #: why this model stands in for the default one (:data:`~t2a_model.names.DEFAULT_MODEL`), or None
     fallback: str | None = None
 
     def __init__(self, path: Path, device: str = "cpu", data=None):

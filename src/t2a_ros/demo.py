@@ -82,9 +82,9 @@ def model_title(kind: str) -> str:
 
 def _model_kind(o) -> str:
     """The model kind in the language node's 'generated' status for the sentence (empty if none said)."""
-    from t2a_ros.interface import LANGUAGE_NODE
+    from t2a_ros.interface import LANGUAGE_NODE, MODEL_KEY
 
-    return next((ev.values.get("model", "") for ev in o.events
+    return next((ev.values.get(MODEL_KEY, "") for ev in o.events
                  if ev.node == LANGUAGE_NODE and ev.stage == "generated"), "")
 
 

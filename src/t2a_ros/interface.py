@@ -196,6 +196,7 @@ SENTENCE_KEY = "sentence"
 STAGE_KEY = "stage"
 REASON_KEY = "reason"
 TRAJECTORY_KEY = "trajectory"  #: the bridge's id of the trajectory
+MODEL_KEY = "model"  #: the language node's generated status: the kind of model that generated the action
 #: a batch status (several requests superseded at once, :func:`status_requests`): their ids, comma-separated;
 #: its ``request`` and ``sentence`` are empty
 REQUESTS_KEY = "requests"

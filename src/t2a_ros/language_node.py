@@ -52,7 +52,7 @@ from t2a_model.pose import BONES, pose_to_joints
 from t2a_model.request import mostly_unfamiliar
 from t2a_ros.actions import action_type
 from t2a_ros.convert import pose_sequence_to_msg
-from t2a_ros.interface import (BRIDGE_NODE, DOWNSTREAM_TIMEOUT_S, HANDED_KEY, LANGUAGE_NODE, PERFORM_ACTION,
+from t2a_ros.interface import (BRIDGE_NODE, DOWNSTREAM_TIMEOUT_S, HANDED_KEY, LANGUAGE_NODE, MODEL_KEY, PERFORM_ACTION,
                                POSE_TOPIC, RECEIVED_KEY, RELIABLE_QOS, REQUEST_READER_QOS, RETARGET_NODE, SENTENCE_TOPIC, SKELETON_TOPIC,
                                STATUS_READER_QOS, STATUS_TOPIC, status_requests)
 from t2a_ros.run import LatestWork, spin_node, subscribes
@@ -253,7 +253,7 @@ class LanguageNode(Node):
         with self._lock:
             self.animation, self.frame = pose_to_joints(res.actions).transpose(1, 0, 2, 3), 0
         self.animate()
-        extra = {"oov": ",".join(res.oov[0]), "generation_ms": f"{ms:.1f}", "samples": n, "model": self.model.kind,
+        extra = {"oov": ",".join(res.oov[0]), "generation_ms": f"{ms:.1f}", "samples": n, MODEL_KEY: self.model.kind,
                  RECEIVED_KEY: f"{received:.6f}", HANDED_KEY: f"{handed:.6f}"}
         unknown = res.oov[0]
         note = f"; words in no vocabulary, left out: {', '.join(unknown)}" if unknown else ""
