@@ -162,22 +162,6 @@ def _near_contact_configurations(rt, n: int, seed: int, margin=None) -> list[np.
     return out
 
 
-@pytest.mark.parametrize("margin", [None, 0.02], ids=["checker margin", "repair margin"])
-def test_arms_in_collision_names_the_arms_of_the_colliding_pairs(rt, margin):
-    """``SelfCollision.arms_in_collision`` (one broad-phase test per arm, which keeping clear uses
-    to choose the arms to bend) against the arms of the pairs coal names, near contact. The arm of
-    an object is its parent joint's: the gripper objects (r_gripper_*, l_gripper_*) belong to
-    their arm, which the names alone did not say (a hand touching the other hand or the head had
-    bent only the other arm, or none)."""
-    col = rt.collision
-    arms_of = dict(zip(col.pair_names, col.pair_arms))
-    assert arms_of[next(p for p in col.pair_names if p[1].startswith("r_gripper") and p[0] == "torso_0")] == (0,)
-    qs = _near_contact_configurations(rt, 40, seed=6, margin=margin)
-    named = [sorted({a for pair in col.colliding_pairs(q, margin=margin) for a in arms_of[pair]}) for q in qs]
-    assert [col.arms_in_collision(q, margin=margin) for q in qs] == named
-    assert any(len(n) == 2 for n in named) and any(len(n) == 1 for n in named) and any(not n for n in named)
-
-
 def _path_points(rt, a, b, resolution):
     n = max(1, int(np.ceil(np.abs(b - a).max() / resolution)))
     return [a + (i / n) * (b - a) for i in range(1, n + 1)]

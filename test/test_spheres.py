@@ -156,11 +156,102 @@ def test_the_collision_term_keeps_the_ik_out_of_the_body(model, real_data):
         assert np.mean(cos_c) > np.mean(cos_r) - 0.02
 
 
+def contact_configurations(ik, col, n: int = 150, seed: int = 4) -> list[np.ndarray]:
+    """Configurations on either side of a contact: a random configuration moved toward the IK's rest posture
+    until it is just clear (bisection on coal's test at margin 0), a little before and after that point (not on it:
+    there coal's own answer depends on its previous call, its GJK warm start), and farther before."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < n:
+        q = rng.uniform(ik.lower, ik.upper)
+        if not col.in_collision_exhaustive(ik.full_q(q), margin=0.0):
+            continue
+        good, bad = 0.0, 1.0  # fraction of the way from the posture (clear) to q (in contact)
+        for _ in range(12):
+            mid = 0.5 * (good + bad)
+            good, bad = (mid, bad) if not col.in_collision_exhaustive(ik.full_q(ik.posture + mid * (q - ik.posture)),
+                                                                      margin=0.0) else (good, mid)
+        out += [ik.posture + s * (q - ik.posture) for s in (good - 0.002, min(bad + 0.002, 1.0), good - 0.02, 0.5 * good)]
+    return out
+
+
+def test_the_certificate_gives_coals_answers(model, real_data):
+    """SelfCollision's certificate (the sphere model's lower bounds: baxter_sim.spheres.SphereModel.uncertain) never
+    clears a pair that coal finds within the margin, and in_collision and the batch collisions() give the exhaustive
+    test's answers, at margins 0, 1 and 2 cm, on random and dataset configurations and on both sides of contacts;
+    where a joint other than the arms' is off neutral (the fingers), coal answers alone. And the certificate does
+    clear most of the retargeter's checks (dataset frames), which is what it is for."""
+    robot, col, ik, gm, gd, data = model
+    rng = np.random.default_rng(3)
+    qs = ([rng.uniform(ik.lower, ik.upper) for _ in range(150)] + dataset_configurations(ik, real_data, every=200)
+          + contact_configurations(ik, col))
+    spheres = col.spheres
+    assert spheres is not None
+    for q in qs:
+        d_mesh = coal_distances(model, q)
+        for margin in (0.0, 0.01, 0.02):
+            named = set(spheres.uncertain(q, margin).tolist())
+            within = set(np.flatnonzero(d_mesh <= margin).tolist())
+            assert within <= named, f"pairs within {margin} m cleared: {[col.pair_names[k] for k in within - named]}"
+    Q = np.array([ik.full_q(q) for q in qs])
+    for margin in (0.0, 0.01, 0.02):
+        truth = np.array([col.in_collision_exhaustive(x, margin) for x in Q])
+        assert 20 < truth.sum() < len(Q) - 20
+        assert np.array_equal([col.in_collision(x, margin) for x in Q], truth)
+        assert np.array_equal(col.collisions(Q, margin), truth)
+        first = col.collisions(Q, margin, first=True)
+        k = int(np.argmax(truth))
+        assert first[k] and not first[:k].any() and not first[k + 1:].any()
+    # fingers open: the certificate does not apply (its finger spheres are at neutral); coal answers
+    fingers = [robot.q_index(n) for n in robot.model.names[1:] if "finger" in n]
+    assert fingers
+    before = col.certified
+    for x in Q[::7]:
+        y = x.copy()
+        y[fingers] = robot.model.upperPositionLimit[fingers]
+        assert col.in_collision(y, 0.01) == col.in_collision_exhaustive(y, 0.01)
+    assert col.certified == before
+    frames = [ik.full_q(q) for q in dataset_configurations(ik, real_data, every=50)]
+    clear = col.certified_clear(np.array(frames), 0.02)
+    assert clear.mean() > 0.5, f"the certificate cleared only {clear.mean():.0%} of dataset frames at 2 cm"
+
+
+def test_the_bounds_hold_between_grid_points_and_reach_past_every_sphere(model):
+    """The grid of lower bounds (baxter_sim.spherefit.distance_bound), read between grid points as the certificate
+    reads it (a sphere of radius 0 at random points near the torso and pedestal), is at most coal's exact distance
+    to the mesh there and within the grid's spacing of it; and it is clamped beyond the largest arm sphere's radius
+    plus the largest margin checked (2 cm), so that a far sphere is cleared."""
+    import coal
+
+    from baxter_sim.spherefit import BOUND_CLAMP, FIELD_SPACING, _point_distances
+    from baxter_sim.spheres import _bound_value
+
+    robot, col, ik, *_ = model
+    sm = col.spheres
+    assert sm.sr.max() + 0.02 < BOUND_CLAMP
+    objs = list(col.geom_model.geometryObjects)
+    rng = np.random.default_rng(5)
+    for f in range(len(sm.fh)):
+        oi = next(o for o, (kind, idx) in sm.objects.items() if kind == "field" and idx == [f])
+        g = robot.collision_model.geometryObjects[oi].geometry
+        assert isinstance(g, coal.BVHModelOBBRSS)
+        V = np.asarray(g.vertices())
+        local = rng.uniform(V.min(0) - 0.2, V.max(0) + 0.2, size=(400, 3))
+        exact = _point_distances(g, local)
+        world = local @ sm.fR[f].T + sm.ft[f]
+        bound = np.array([_bound_value(x, sm.fR, sm.ft, sm.forg, sm.fh, sm.fshape, sm.flow, sm.foff, sm.fgap, f, -1.0)
+                          for x in world])
+        assert np.all(bound <= exact + 1e-9), (bound - exact).max()
+        near = exact < BOUND_CLAMP - 0.02
+        assert near.sum() > 50
+        assert np.all(bound[near] > exact[near] - np.sqrt(3) * FIELD_SPACING), objs[oi].name
+
+
 def test_the_body_meshes_fields_are_shipped_and_read_from_the_package(model, tmp_path, monkeypatch):
     """Every body mesh the arms are checked against has its field in the package (a fresh install, CI
     included, reads it instead of building it for a minute), keyed by the mesh it was built from: the
     fields are those the tests above hold to coal's meshes."""
-    from baxter_sim.spherefit import SHIPPED_FIELDS, distance_field, field_name
+    from baxter_sim.spherefit import SHIPPED_FIELDS, bound_name, distance_bound, distance_field, field_name
 
     robot, col, ik, *_ = model
     objs = list(col.geom_model.geometryObjects)
@@ -171,4 +262,7 @@ def test_the_body_meshes_fields_are_shipped_and_read_from_the_package(model, tmp
         assert (SHIPPED_FIELDS / field_name(g)).is_file(), f"no shipped field for a mesh of {g.num_tris} triangles"
         origin, spacing, values = distance_field(g)
         assert values.ndim == 3 and values.min() < 0 < values.max()
-    assert not list(tmp_path.iterdir()), "a field was built instead of read"
+        assert (SHIPPED_FIELDS / bound_name(g)).is_file(), f"no shipped lower bounds for a mesh of {g.num_tris} triangles"
+        lower, gap = distance_bound(g, origin, spacing, values.shape)
+        assert lower.shape == values.shape and gap > 0.1
+    assert not list(tmp_path.iterdir()), "a field or its bounds were built instead of read"

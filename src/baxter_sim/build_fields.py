@@ -1,6 +1,7 @@
-"""Build the distance fields of the URDF's body meshes into the package (``python -m baxter_sim.build_fields``):
-run it when the URDF's meshes or :func:`baxter_sim.spherefit.distance_field` change (the fields' key then
-changes, and a field that is not shipped is built on first use and cached, a minute each)."""
+"""Build the distance fields of the URDF's body meshes, and their lower bounds, into the package
+(``python -m baxter_sim.build_fields``): run it when the URDF's meshes, :func:`baxter_sim.spherefit.distance_field`
+or :func:`~baxter_sim.spherefit.distance_bound` change (the files' keys then change, and a file that is not shipped
+is built on first use and cached, a minute each)."""
 
 from __future__ import annotations
 
@@ -11,8 +12,9 @@ from . import spherefit
 
 
 def main(argv=None) -> int:
-    """``python -m baxter_sim.build_fields``: build the distance fields of the URDF's body meshes afresh into
-    :data:`~baxter_sim.spherefit.SHIPPED_FIELDS` (the package's copy), and remove the fields of other keys there."""
+    """``python -m baxter_sim.build_fields``: build the distance fields of the URDF's body meshes and their lower
+    bounds afresh into :data:`~baxter_sim.spherefit.SHIPPED_FIELDS` (the package's copy), and remove the files of
+    other keys there."""
     import os
     import tempfile
 
@@ -22,15 +24,15 @@ def main(argv=None) -> int:
 
         shipped, spherefit.SHIPPED_FIELDS = spherefit.SHIPPED_FIELDS, Path(tmp) / "none"
         try:
-            Retargeter()  # its IK's sphere model builds the fields of every body mesh it pairs with an arm
+            Retargeter()  # its sphere model builds the fields and bounds of every body mesh it pairs with an arm
         finally:
             spherefit.SHIPPED_FIELDS = shipped
         shipped.mkdir(exist_ok=True)
-        built = {p.name for p in Path(tmp).glob("distance_field_*.npz")}
+        built = {p.name for pattern in ("distance_field_*.npz", "distance_bound_*.npz") for p in Path(tmp).glob(pattern)}
         for name in sorted(built):
             (Path(tmp) / name).replace(shipped / name)
             print(f"wrote {shipped / name} ({(shipped / name).stat().st_size / 1e6:.2f} MB)")
-        for p in shipped.glob("distance_field_*.npz"):
+        for p in [*shipped.glob("distance_field_*.npz"), *shipped.glob("distance_bound_*.npz")]:
             if p.name not in built:
                 p.unlink()
                 print(f"removed {p} (another key)")

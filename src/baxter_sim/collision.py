@@ -10,17 +10,19 @@ pair already within the safety margin at Pinocchio's neutral configuration (e.g.
 shoulder links against the torso they are mounted on). Collisions within one arm are
 left to the joint limits.
 
-Cost: a narrow-phase test of all ~500 pairs takes ~160 us, longer than a frame's share
-of the retargeting budget, so :meth:`SelfCollision.in_collision` runs Pinocchio's
-broad-phase manager (``pin.BroadPhaseManager_*`` over coal's collision managers: forward
-kinematics, geometry placements, an AABB broad phase inflated by the security margin and
-the narrow phase of the surviving pairs, all in C++; ~18 us for a collision-free
-configuration, measured). :meth:`SelfCollision.colliding_pairs`, which names the pairs,
-runs a broad phase on bounding spheres (numpy) and coal on the pairs whose spheres come
-within the margin; both agree with the exhaustive test (``test_retarget.py``).
-:meth:`SelfCollision.arms_in_collision` says which arms are within the margin (an object's arm
-is its parent joint's) with one broad-phase test per arm, ~20 us each, where naming the pairs
-took 60-130 us near the body.
+Cost: a narrow-phase test of all ~500 pairs takes ~160 us. Pinocchio's broad-phase manager
+(``pin.BroadPhaseManager_*`` over coal's collision managers: an AABB broad phase inflated by the
+security margin, then the narrow phase of the surviving pairs, in C++) took 34-54 us a check on
+retargeted frames (2-core EPYC): the arms hang within the torso's and pedestal's AABBs, so their
+meshes (9,159 and 5,000+ triangles) reach the narrow phase. So :meth:`SelfCollision.in_collision`
+first asks a certificate, :meth:`~baxter_sim.spheres.SphereModel.uncertain`: lower bounds on every
+pair's distance (arm objects covered by spheres, exact distances to the body meshes on a grid, see
+:func:`~baxter_sim.spherefit.distance_bound`). A pair whose bound exceeds the margin cannot collide
+in coal's test; coal tests the others (96% of the retargeter's checks need none: 16-22 us a check,
+and a batch of points (:meth:`SelfCollision.collisions`, the path checks) ~10 us a point).
+:meth:`SelfCollision.colliding_pairs`, which names the pairs, runs a broad phase on bounding spheres
+(numpy) and coal on the pairs whose spheres come within the margin; all agree with the exhaustive
+test (``test_retarget.py``, ``test_spheres.py``).
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from .robot import ARMS, Baxter, arm_joint_names
+from .robot import ARM_JOINTS, Baxter, arm_joint_names
 
 DEFAULT_MARGIN = 0.01  #: m; objects closer than this count as colliding
 #: coal's broad phase used by :meth:`SelfCollision.in_collision`: for Baxter's 41 objects the
@@ -80,7 +82,7 @@ class SelfCollision:
     :func:`_as_obb_mesh`).
     """
 
-    def __init__(self, robot: Baxter, margin: float = DEFAULT_MARGIN, obb_meshes: bool = True):
+    def __init__(self, robot: Baxter, margin: float = DEFAULT_MARGIN, obb_meshes: bool = True, certify: bool = True):
         if robot.collision_model is None:
             raise ValueError("SelfCollision needs a Baxter loaded with its collision model")
         self.model = robot.model
@@ -126,10 +128,6 @@ class SelfCollision:
         self._set_margin()
         self.pairs = [(p.first, p.second) for p in gm.collisionPairs]
         self.pair_names = [(objs[a].name, objs[b].name) for a, b in self.pairs]
-        #: per pair, the arms (ARMS indices) it involves: by the object's parent joint, not its name (the
-        #: gripper objects are named r_gripper_* and l_gripper_*)
-        self.pair_arms = [tuple(i for i, side in enumerate(ARMS) if side in (group[a], group[b]))
-                          for a, b in self.pairs]
         # broad phase: bounding spheres in each object's parent-joint frame
         self._centres_local = np.empty((len(objs), 3))
         self._radii = np.empty(len(objs))
@@ -143,8 +141,17 @@ class SelfCollision:
         self._pa, self._pb = pa, pb
         self._reach = self._radii[pa] + self._radii[pb] + self.margin
         self._by_margin: dict = {}
-        self._arm_managers: dict = {}
         self._manager = BROAD_PHASE(m, gm, self.geom_data)
+        #: the certificate of :meth:`in_collision` (:meth:`~baxter_sim.spheres.SphereModel.uncertain`), or None
+        self.spheres = None
+        if certify:
+            from .spheres import SphereModel, arm_chains
+
+            arm = np.array([robot.q_index(n) for n in ARM_JOINTS])
+            self._arm_q, self._other_q = arm, np.setdiff1d(np.arange(m.nq), arm)
+            self._other_neutral = q0[self._other_q]
+            self.spheres = SphereModel(self, *arm_chains(m))
+        self.certified = 0  #: checks that :meth:`in_collision` answered from the certificate alone
 
     def _set_margin(self) -> None:
         for req in self.geom_data.collisionRequests:
@@ -194,27 +201,48 @@ class SelfCollision:
         return out
 
     def in_collision(self, q: np.ndarray, margin: float | None = None) -> bool:
-        """True when any checked pair is closer than the margin (m) at ``q`` (Pinocchio's q)."""
-        _, _, manager = self._data_for(margin)
+        """True when any checked pair is closer than the margin (m) at ``q`` (Pinocchio's q).
+
+        With the certificate (``certify``, and the joints other than the arms' at neutral, as the sphere model
+        has them): coal tests only the pairs that the sphere model's lower bounds do not show to be farther apart
+        than the margin (:meth:`~baxter_sim.spheres.SphereModel.uncertain`); a bound cannot exceed the distance
+        coal measures, so the answer is coal's (``test_spheres.py`` also checks it against the exhaustive test).
+        Otherwise coal's broad phase over all pairs."""
+        gd, _, manager = self._data_for(margin)
+        if self.spheres is not None and np.array_equal(q[self._other_q], self._other_neutral):
+            near = self.spheres.uncertain(q[self._arm_q], self.margin if margin is None else margin)
+            if len(near) == 0:
+                self.certified += 1
+                return False
+            gm = self.geom_model
+            pin.updateGeometryPlacements(self.model, self.data, gm, gd, q)
+            return any(pin.computeCollision(gm, gd, int(k)) for k in near)
         return bool(pin.computeCollisions(self.model, self.data, manager, q, True))
 
-    def arms_in_collision(self, q: np.ndarray, margin: float | None = None) -> list[int]:
-        """The arms (indices into :data:`~baxter_sim.robot.ARMS`) with an object closer than the margin
-        (m) to the other arm or the body at ``q``: one broad-phase test per arm, over only the pairs
-        that involve it (the rest deactivated in its own geometry data)."""
-        key = self.margin if margin is None else float(margin)
-        if key not in self._arm_managers:
-            managers = []
-            for arm in range(len(ARMS)):
-                gd = self.geom_model.createData()
-                for k, req in enumerate(gd.collisionRequests):
-                    req.security_margin = key
-                    if arm not in self.pair_arms[k]:
-                        gd.deactivateCollisionPair(k)
-                managers.append(BROAD_PHASE(self.model, self.geom_model, gd))
-            self._arm_managers[key] = managers
-        return [arm for arm, manager in enumerate(self._arm_managers[key])
-                if pin.computeCollisions(self.model, self.data, manager, q, True)]
+    def certified_clear(self, Q: np.ndarray, margin: float | None = None) -> np.ndarray:
+        """(N,) bool: the rows of ``Q`` (N, nq) that the certificate alone shows to be farther than the margin (m)
+        from any collision (False: coal has to be asked, or there is no certificate)."""
+        Q = np.asarray(Q, dtype=float).reshape(-1, self.model.nq)
+        clear = np.zeros(len(Q), dtype=bool)
+        if self.spheres is not None and len(Q):
+            ok = (Q[:, self._other_q] == self._other_neutral).all(axis=1)
+            if ok.all():
+                clear = ~self.spheres.uncertain_rows(Q[:, self._arm_q], self.margin if margin is None else margin)
+            elif ok.any():
+                clear[ok] = ~self.spheres.uncertain_rows(Q[ok][:, self._arm_q], self.margin if margin is None else margin)
+            self.certified += int(clear.sum())
+        return clear
+
+    def collisions(self, Q: np.ndarray, margin: float | None = None, first: bool = False) -> np.ndarray:
+        """(N,) bool: :meth:`in_collision` of each row of ``Q`` (N, nq), the certificate of all rows in one call;
+        ``first``: rows after the first colliding one are left False (not checked)."""
+        Q = np.asarray(Q, dtype=float).reshape(-1, self.model.nq)
+        out = np.zeros(len(Q), dtype=bool)
+        for i in np.flatnonzero(~self.certified_clear(Q, margin)):
+            out[i] = self.in_collision(Q[i], margin)
+            if first and out[i]:
+                break
+        return out
 
     def first_collision(self, q: np.ndarray, margin: float | None = None) -> list[tuple[str, str]]:
         """[] when ``q`` is collision-free, else the names of one colliding pair (the fast

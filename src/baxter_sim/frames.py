@@ -105,14 +105,21 @@ class FrameSolver:
         """``frames`` (T, 14) rad with every frame, and the straight path to it from the previous one,
         checked by coal at ``repair_margin`` / ``collision_margin`` (:meth:`PathChecker.scan`); a frame
         that fails is re-solved from the previous frame, else moved back along the path (the module
-        docstring). Returns what :meth:`solve` returns."""
+        docstring). The legs that the certificate of the mesh check passes as a whole (one batch for the clip:
+        :meth:`PathChecker.clear_legs`) need no coal and give the same answer. Returns what :meth:`solve`
+        returns."""
         out = frames.copy()
         near = np.zeros(max(len(frames) - 1, 0), dtype=bool)
         safe = self.rest_posture
         safe_near = None  # whether safe is within repair_margin, where known
         repaired, pairs = [], set()
         col, full_q, margin = self.paths.collision, self.ik.full_q, self.config.repair_margin
+        clear = self.paths.clear_legs(frames)  # legs the certificate passes need no coal (as they are)
         for k, q in enumerate(frames):
+            if clear[k] and (k == 0 or not repaired or repaired[-1] != k - 1):
+                safe, safe_near = q, False
+                out[k] = q
+                continue
             hit, q_near = self._check(safe if k else None, q, safe_near, near, k)
             if hit is not None:
                 if not repaired or repaired[-1] != k - 1:  # name the pair once per run of frames

@@ -66,7 +66,7 @@ from scipy.linalg import solveh_banded
 
 from .ik_kernels import _arm_kinematics, _bone_vectors, _path_terms, _solve, _solve_clear
 from .robot import ARMS, ARM_JOINTS, Baxter, arm_joint_names
-from .spheres import SphereModel
+from .spheres import SphereModel, arm_chains
 
 #: A comfortable arm posture (rad) per arm, in s0 s1 e0 e1 w0 w1 w2 order: elbows bent,
 #: forearms forward. It is the first frame's seed and the posture term's target.
@@ -132,21 +132,13 @@ class BoneIK:
         # the compiled kinematics (:func:`_arm_kinematics`): each arm a serial chain s0 .. w1 of
         # revolute-z joints from the world, whose placements it takes from Pinocchio's model
         # (all 7 joints: the bones need s0 .. w1, the collision spheres of baxter_sim.spheres w2 too)
-        self._MR, self._Mp = np.empty((2, 7, 3, 3)), np.empty((2, 7, 3))
-        for a, side in enumerate(ARMS):
-            parent = 0
-            for k, name in enumerate(arm_joint_names(side)):
-                jid = m.getJointId(name)
-                if m.parents[jid] != parent or m.joints[jid].shortname() != "JointModelRZ":
-                    raise RuntimeError(f"{name}: the compiled arm kinematics needs a serial chain of revolute-z "
-                                       f"joints from the world, got {m.joints[jid].shortname()} under "
-                                       f"{m.names[m.parents[jid]]}")
-                self._MR[a, k] = m.jointPlacements[jid].rotation
-                self._Mp[a, k] = m.jointPlacements[jid].translation
-                parent = jid
-        #: the sphere model of ``collision``'s pairs (a :class:`~baxter_sim.collision.SelfCollision`) for the
-        #: collision term, or None (no term)
-        self.spheres = SphereModel(collision, self._MR, self._Mp) if collision is not None else None
+        self._MR, self._Mp = arm_chains(m)
+        #: the sphere model of ``collision``'s pairs (a :class:`~baxter_sim.collision.SelfCollision`; its own, which
+        #: certifies its checks, where it has one) for the collision term, or None (no term)
+        self.spheres = None
+        if collision is not None:
+            own = getattr(collision, "spheres", None)
+            self.spheres = own if own is not None else SphereModel(collision, self._MR, self._Mp)
         if self.spheres is not None:
             P = len(self.spheres.kind)
             self._near = (np.empty(P, dtype=np.int64), np.empty(P), np.empty((P, 14)), np.empty(2))

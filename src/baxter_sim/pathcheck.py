@@ -3,7 +3,9 @@
 One :class:`PathChecker` serves both users: the bridge's safety layer (:mod:`baxter_sim.safety`:
 the path as it will run, margin 0, points :data:`PATH_RESOLUTION` rad apart) and the retargeter
 (straight legs between frames and the blend's legs, with a finer look where a path runs near the
-body, and the timed curve between frames). :func:`bisect` is the one line search along a path.
+body, and the timed curve between frames). :func:`bisect` is the one line search along a path. Its points
+go to the checker in batches (:meth:`~baxter_sim.collision.SelfCollision.collisions`): the certificate
+clears most of them in one call, coal tests the rest in order.
 
 Units: rad, m, s.
 """
@@ -13,6 +15,8 @@ from __future__ import annotations
 from typing import Callable
 
 import numpy as np
+
+import pinocchio as pin
 
 from .robot import JointLimits, load_baxter
 from .timescale import hermite_positions, segment_peaks
@@ -52,7 +56,8 @@ def curve_steps(q: np.ndarray, v: np.ndarray | None, h: np.ndarray, resolution: 
 class PathChecker:
     """Self-collision of configurations and paths.
 
-    ``collision``: the mesh checker; ``to_q``: a path's joint vector -> Pinocchio's q;
+    ``collision``: the mesh checker; ``index``: the indices in Pinocchio's q of a path's joints (the others
+    at neutral: :meth:`to_q`);
     ``resolution`` (rad): the largest joint change between checked points; ``margin`` (m): what
     counts as a collision; ``near_margin`` (m): where a straight path comes this close, its
     intervals are checked :attr:`NEAR_SUBDIVISIONS` times finer (:meth:`scan`).
@@ -64,9 +69,10 @@ class PathChecker:
     #: s of a timed segment at which :meth:`curve_hits` measures how far the curve leaves the straight path
     CURVE_S = np.array([0.25, 0.5, 0.75])
 
-    def __init__(self, collision, to_q: Callable[[np.ndarray], np.ndarray], resolution: float, margin: float,
+    def __init__(self, collision, index: np.ndarray, resolution: float, margin: float,
                  near_margin: float | None = None):
-        self.collision, self.to_q = collision, to_q
+        self.collision = collision
+        self.index, self._neutral = np.asarray(index, dtype=int), pin.neutral(collision.model)
         self.resolution, self.margin = float(resolution), float(margin)  #: rad, m
         self.near_margin = self.margin if near_margin is None else float(near_margin)  #: m
         self.points_checked = 0
@@ -78,14 +84,15 @@ class PathChecker:
         from .collision import SelfCollision
 
         robot = load_baxter(with_collision=True)
-        index, neutral = np.array([robot.q_index(n) for n in limits.names]), robot.neutral()
+        return cls(SelfCollision(robot), [robot.q_index(n) for n in limits.names], resolution, margin)
 
-        def to_q(q: np.ndarray) -> np.ndarray:
-            out = neutral.copy()
-            out[index] = q
-            return out
-
-        return cls(SelfCollision(robot), to_q, resolution, margin)
+    def to_q(self, q: np.ndarray) -> np.ndarray:
+        """Pinocchio's q (..., nq) for joint vectors ``q`` (..., J), the other joints at neutral."""
+        q = np.asarray(q, dtype=float)
+        out = np.empty(q.shape[:-1] + self._neutral.shape)
+        out[...] = self._neutral
+        out[..., self.index] = q
+        return out
 
     # -- the bridge: a trajectory as it will run ---------------------------------------------
     def samples(self, t: np.ndarray, q: np.ndarray, v: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -121,10 +128,10 @@ class PathChecker:
         """((time s, object pair) of the first colliding point of the path (see :meth:`samples`)
         or None when it is collision-free, points checked)."""
         ts, qs = self.samples(t, q, v)
-        for i, x in enumerate(qs):
-            pair = self.in_collision(x)
-            if pair:
-                return (float(ts[i]), pair[0]), i + 1
+        hits = np.flatnonzero(self.collision.collisions(self.to_q(qs), self.margin, first=True))
+        if len(hits):
+            i = int(hits[0])
+            return (float(ts[i]), self.in_collision(qs[i])[0]), i + 1
         return None, len(ts)
 
     # -- the retargeter: straight legs and timed segments -----------------------------------
@@ -153,31 +160,61 @@ class PathChecker:
         :attr:`NEAR_SUBDIVISIONS` times the resolution: at 0.05 rad alone, paths that slid
         along the body from one repaired frame to the next touched it between two checked
         points (3 of 2,337 clips)."""
-        col, full_q, near_margin = self.collision, self.to_q, self.near_margin
+        col, near_margin = self.collision, self.near_margin
         margin = self.margin if margin is None else margin
         n = max(1, int(np.ceil(np.abs(b - a).max() / self.resolution)))
         sub = self.NEAR_SUBDIVISIONS
+        # whether each point (a, then i / n for i = 1 .. n) is within near_margin: one batch of points for the
+        # certificate (SelfCollision.collisions); counted below as the points the line search reaches
+        s_pts = np.arange(n + 1) / n
+        known = np.zeros(n + 1, dtype=bool)
+        flags = np.zeros(n + 1, dtype=bool)
+        if a_near is not None:
+            known[0], flags[0] = True, a_near
+        if b_near is not None:
+            known[n], flags[n] = True, b_near
+        todo = np.flatnonzero(~known)
+        if len(todo):
+            flags[todo] = col.collisions(self.to_q(a + s_pts[todo, None] * (b - a)), near_margin)
         if a_near is None:
-            a_near = col.in_collision(full_q(a), margin=near_margin)  # a repaired frame often is
-            self.points_checked += 1
-        prev_near = any_near = a_near
+            self.points_checked += 1  # a repaired frame often is near
+        prev_near = any_near = bool(flags[0])
+        near = prev_near
         for i in range(1, n + 1):
-            if i == n and b_near is not None:
-                near = b_near
-            else:
-                near = col.in_collision(full_q(a + (i / n) * (b - a)), margin=near_margin)
+            near = bool(flags[i])
+            if not known[i]:
                 self.points_checked += 1
             any_near |= near
             if near or prev_near:
                 # the interval's end point itself only where it is near: a point not within
                 # near_margin is not within the smaller collision margin either
-                for j in range(1, sub + 1 if near else sub):
-                    s = (i - 1 + j / sub) / n
-                    self.points_checked += 1
-                    if col.in_collision(full_q(a + s * (b - a)), margin=margin):
-                        return s, True, False
+                s = (i - 1 + np.arange(1, sub + 1 if near else sub) / sub) / n
+                hits = np.flatnonzero(col.collisions(self.to_q(a + s[:, None] * (b - a)), margin, first=True))
+                self.points_checked += (int(hits[0]) + 1) if len(hits) else len(s)
+                if len(hits):
+                    return float(s[hits[0]]), True, False
             prev_near = near
         return None, any_near, near
+
+    def clear_legs(self, frames: np.ndarray) -> np.ndarray:
+        """(T,) bool: for k >= 1, whether the certificate alone shows every point that :meth:`scan` checks on
+        the straight path ``frames[k-1]`` -> ``frames[k]`` (``frames[k]`` included) to be farther than
+        :attr:`near_margin` from a collision, so that the scan would find no hit and nothing near; for k = 0,
+        ``frames[0]`` itself. One batch for the whole clip (:meth:`SelfCollision.certified_clear`)."""
+        frames = np.asarray(frames, dtype=float)
+        T = len(frames)
+        if T == 0:
+            return np.zeros(0, dtype=bool)
+        d = np.diff(frames, axis=0)
+        n = np.maximum(1, np.ceil(np.abs(d).max(axis=1, initial=0.0) / self.resolution)).astype(int)
+        leg = np.repeat(np.arange(T - 1), n)
+        i = np.arange(len(leg)) - np.repeat(np.cumsum(n) - n, n) + 1
+        pts = np.concatenate([frames[:1], frames[leg] + (i / n[leg])[:, None] * d[leg]])
+        clear = self.collision.certified_clear(self.to_q(pts), self.near_margin)
+        out = np.empty(T, dtype=bool)
+        out[0] = clear[0]
+        out[1:] = np.logical_and.reduceat(clear[1:], np.cumsum(n) - n) if T > 1 else out[1:]
+        return out
 
     def curve_hits(self, q: np.ndarray, v: np.ndarray, h: np.ndarray, deviation: float,
                    near: np.ndarray | None = None, stops: np.ndarray | None = None) -> np.ndarray:
@@ -202,8 +239,17 @@ class PathChecker:
         check = dev > limit
         if stops is not None:
             check &= ~(stops[:-1] & stops[1:])
-        for k in np.flatnonzero(check):
+        todo = np.flatnonzero(check)
+        if len(todo) == 0:
+            return hits
+        pts = []
+        for k in todo:
             seg, m = slice(k, k + 2), max(4, int(steps[k]))
-            pts = hermite_positions(q[seg], v[seg], h[k:k + 1], np.arange(1, m) / m)[:, 0]  # between the knots
-            hits[k] = any(self.collides(x) for x in pts)
+            pts.append(hermite_positions(q[seg], v[seg], h[k:k + 1], np.arange(1, m) / m)[:, 0])  # between the knots
+        # the certificate for all segments' points in one batch; coal for the points it leaves
+        clear = np.split(self.collision.certified_clear(self.to_q(np.concatenate(pts)), self.margin),
+                         np.cumsum([len(p) for p in pts])[:-1])
+        for k, p, c in zip(todo, pts, clear):
+            if not c.all():
+                hits[k] = self.collision.collisions(self.to_q(p[~c]), self.margin, first=True).any()
         return hits

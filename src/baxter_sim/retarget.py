@@ -212,7 +212,7 @@ class Retargeter:
         self.collision = SelfCollision(self.robot, cfg.collision_margin)
         self.ik = BoneIK(self.robot, cfg.ik, self.collision)
         #: the checker of frames, of the paths between them and of the blend's legs
-        self.paths = PathChecker(self.collision, self.ik.full_q, cfg.path_resolution, cfg.collision_margin,
+        self.paths = PathChecker(self.collision, self.ik.arm_q, cfg.path_resolution, cfg.collision_margin,
                                  near_margin=rep.repair_margin)
         lim = self.robot.limits.subset(self.joint_names)
         self.lower, self.upper = lim.lower, lim.upper  #: rad

@@ -20,6 +20,12 @@ FIELD_PAD = 0.15  #: m, the fields reach this far outside a mesh (farther: clamp
 #: measured at most 4.9 mm against coal (test_spheres.py)
 FIELD_ERROR = 0.006
 FIELD_VERSION = 2  #: part of the fields' cache key: raise it when :func:`distance_field` computes them differently
+#: m: the lower bounds of :func:`distance_bound` stop at this (a point farther from the mesh is bounded by it);
+#: past it an arm sphere (radius at most 7.4 cm, test_spheres.py) is clear of every margin the checks use (at most 2 cm)
+BOUND_CLAMP = 0.12
+#: m taken off every lower bound: float32 storage (~4e-9 m at 6 cm) and coal's distance tolerance (~1e-6 m)
+BOUND_SLACK = 1e-5
+BOUND_VERSION = 1  #: part of the bounds' cache key: raise it when :func:`distance_bound` computes them differently
 #: the fields of the shipped URDF's meshes, built once (``python -m baxter_sim.build_fields``): building one takes
 #: 45-130 s on a 2-core CPU, which every fresh install (CI included) would otherwise pay at its first retargeting
 SHIPPED_FIELDS = Path(__file__).with_name("fields")
@@ -148,6 +154,83 @@ def distance_field(g, spacing: float = FIELD_SPACING) -> tuple[np.ndarray, float
     np.savez_compressed(tmp, origin=lo, spacing=spacing, values=values)
     tmp.replace(path)
     return lo, float(spacing), values.astype(np.float64)
+
+
+def _point_distances(g, P: np.ndarray) -> np.ndarray:
+    """(N,) m: coal's exact distance from each point of ``P`` (N, 3) (``g``'s frame) to the triangles of mesh ``g``."""
+    import coal
+
+    if not isinstance(g, coal.BVHModelOBBRSS):  # coal measures distances to OBBRSS hierarchies only
+        V, T = _mesh_arrays(g)
+        g = coal.BVHModelOBBRSS()
+        g.beginModel(len(T), len(V))
+        g.addVertices(V)
+        g.addTriangles(T)
+        g.endModel()
+    point, at, mesh_at = coal.Sphere(1e-9), coal.Transform3s(), coal.Transform3s()
+    req, res = coal.DistanceRequest(), coal.DistanceResult()
+    out = np.empty(len(P))
+    for i, p in enumerate(P):
+        at.setTranslation(p)
+        res.clear()
+        out[i] = coal.distance(point, at, g, mesh_at, req, res)
+    return out
+
+
+def distance_bound(g, origin: np.ndarray, spacing: float, shape) -> tuple[np.ndarray, float]:
+    """(lower (nx, ny, nz) m, gap m): for the grid of mesh ``g``'s field (``origin``, ``spacing``, ``shape``), a
+    lower bound on the distance from each grid point to the mesh's triangles, and how far the mesh lies inside the
+    grid's box on every side. What :class:`~baxter_sim.spheres.SphereModel`'s certificate rests on; a bound, not an
+    estimate: the distance to the triangles (what coal's collision test measures a mesh by) is 1-Lipschitz, so a
+    point p has at least ``lower[g] - |p - g|`` for any grid point g, and a point outside the box at least ``gap``.
+
+    Each value is coal's exact distance where it is below :data:`BOUND_CLAMP` (a point closer than that is
+    computed; the others are found to be farther by the same rule from exact values every 4th grid point), clamped
+    to it, less :data:`BOUND_SLACK`. Keyed like the field (:func:`bound_name`); read from the package's copy or the
+    cache, else built (10-60 s on a 2-core CPU) and cached."""
+    name = bound_name(g, spacing)
+    from t2a_model.data import default_cache_dir
+
+    path = default_cache_dir() / name
+    for p in (SHIPPED_FIELDS / name, path):
+        if p.is_file():
+            with np.load(p) as f:
+                return f["lower"].astype(np.float64), float(f["gap"])
+    shape = tuple(int(n) for n in shape)
+    axes = [origin[k] + spacing * np.arange(shape[k]) for k in range(3)]
+    stride = 4
+    coarse = [np.unique(np.r_[np.arange(0, n, stride), n - 1]) for n in shape]
+    C = np.stack(np.meshgrid(*[axes[k][coarse[k]] for k in range(3)], indexing="ij"), -1)
+    dc = _point_distances(g, C.reshape(-1, 3)).reshape(C.shape[:3])
+    # every grid point's nearest coarse point, per axis
+    near = [np.abs(np.arange(n)[:, None] - coarse[k][None]).argmin(axis=1) for k, n in enumerate(shape)]
+    I, J, K = np.meshgrid(*near, indexing="ij")
+    G = np.stack(np.meshgrid(*axes, indexing="ij"), -1)
+    lower = dc[I, J, K] - np.linalg.norm(G - C[I, J, K], axis=-1)
+    todo = lower < BOUND_CLAMP
+    lower[todo] = _point_distances(g, G[todo])
+    lower = np.minimum(lower, BOUND_CLAMP) - BOUND_SLACK
+    V, _ = _mesh_arrays(g)
+    hi = origin + spacing * (np.array(shape) - 1)
+    gap = float(min((V.min(0) - origin).min(), (hi - V.max(0)).min()))
+    if gap <= 0:
+        raise ValueError("the field's grid does not contain the mesh")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    # float32, rounded down (a bound must not grow in storage)
+    low32 = lower.astype(np.float32)
+    low32 = np.where(low32.astype(np.float64) > lower, np.nextafter(low32, np.float32(-1)), low32)
+    np.savez_compressed(tmp, lower=low32, gap=gap)
+    tmp.replace(path)
+    return low32.astype(np.float64), gap
+
+
+def bound_name(g, spacing: float = FIELD_SPACING) -> str:
+    """The file name of mesh ``g``'s lower bounds (:func:`distance_bound`), keyed like its field."""
+    V, T = _mesh_arrays(g)
+    key = hashlib.sha1(V.tobytes() + T.tobytes() + repr((spacing, FIELD_SAMPLES, FIELD_PAD, FIELD_VERSION,
+                                                         BOUND_CLAMP, BOUND_SLACK, BOUND_VERSION)).encode()).hexdigest()[:16]
+    return f"distance_bound_{key}.npz"
 
 
 def field_name(g, spacing: float = FIELD_SPACING) -> str:

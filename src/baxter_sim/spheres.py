@@ -32,7 +32,26 @@ import numpy as np
 import pinocchio as pin
 
 from .robot import ARMS, arm_joint_names
-from .spherefit import ARM_BULGE, FIELD_ERROR, along_axis, distance_field
+from .spherefit import ARM_BULGE, FIELD_ERROR, along_axis, distance_bound, distance_field
+
+
+def arm_chains(model) -> tuple[np.ndarray, np.ndarray]:
+    """(rotations (2, 7, 3, 3), translations (2, 7, 3)) of the joint placements of both arms' joints s0 .. w2
+    in Pinocchio's ``model``: the compiled kinematics' input (each arm a serial chain of revolute-z joints from
+    the world; RuntimeError where the model is not)."""
+    MR, Mp = np.empty((2, 7, 3, 3)), np.empty((2, 7, 3))
+    for a, side in enumerate(ARMS):
+        parent = 0
+        for k, name in enumerate(arm_joint_names(side)):
+            jid = model.getJointId(name)
+            if model.parents[jid] != parent or model.joints[jid].shortname() != "JointModelRZ":
+                raise RuntimeError(f"{name}: the compiled arm kinematics needs a serial chain of revolute-z "
+                                   f"joints from the world, got {model.joints[jid].shortname()} under "
+                                   f"{model.names[model.parents[jid]]}")
+            MR[a, k] = model.jointPlacements[jid].rotation
+            Mp[a, k] = model.jointPlacements[jid].translation
+            parent = jid
+    return MR, Mp
 
 @numba.njit(cache=True)
 def _arm_frames(qa, MR, Mp, o, z, R):
@@ -210,6 +229,120 @@ def _pair_gradients(qa, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape
     return n
 
 
+@numba.njit(cache=True, inline="always")
+def _bound_value(x, fRs, fts, origins, hs, shapes, low, offs, gaps, f, enough):
+    """A lower bound (m) on the distance from world point ``x`` (3,) to the triangles of field ``f``'s mesh, from
+    :func:`~baxter_sim.spherefit.distance_bound`'s values ``low[offs[f]:]`` on the field's grid: the nearest grid
+    point's value less the distance to it where that exceeds ``enough`` (m), else the best of the cell's 8 corners';
+    outside the grid's box the larger of the mesh's gap to the box and the distance to the box."""
+    h = hs[f]
+    p0, p1, p2 = x[0] - fts[f, 0], x[1] - fts[f, 1], x[2] - fts[f, 2]
+    l0 = fRs[f, 0, 0] * p0 + fRs[f, 1, 0] * p1 + fRs[f, 2, 0] * p2 - origins[f, 0]
+    l1 = fRs[f, 0, 1] * p0 + fRs[f, 1, 1] * p1 + fRs[f, 2, 1] * p2 - origins[f, 1]
+    l2 = fRs[f, 0, 2] * p0 + fRs[f, 1, 2] * p1 + fRs[f, 2, 2] * p2 - origins[f, 2]
+    t0, t1, t2 = (shapes[f, 0] - 1) * h, (shapes[f, 1] - 1) * h, (shapes[f, 2] - 1) * h
+    e0 = max(0.0, -l0, l0 - t0)
+    e1 = max(0.0, -l1, l1 - t1)
+    e2 = max(0.0, -l2, l2 - t2)
+    if e0 > 0.0 or e1 > 0.0 or e2 > 0.0:
+        return max(gaps[f], np.sqrt(e0 * e0 + e1 * e1 + e2 * e2))
+    i0 = min(int(l0 / h), shapes[f, 0] - 2)
+    i1 = min(int(l1 / h), shapes[f, 1] - 2)
+    i2 = min(int(l2 / h), shapes[f, 2] - 2)
+    nz = shapes[f, 2]
+    nyz = shapes[f, 1] * nz
+    a, b, c = int(l0 / h - i0 + 0.5), int(l1 / h - i1 + 0.5), int(l2 / h - i2 + 0.5)  # the nearest corner
+    d0, d1, d2 = l0 - (i0 + a) * h, l1 - (i1 + b) * h, l2 - (i2 + c) * h
+    best = low[offs[f] + (i0 + a) * nyz + (i1 + b) * nz + i2 + c] - np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    if best > enough:
+        return best
+    for a in range(2):
+        d0 = l0 - (i0 + a) * h
+        for b in range(2):
+            d1 = l1 - (i1 + b) * h
+            for c in range(2):
+                d2 = l2 - (i2 + c) * h
+                v = low[offs[f] + (i0 + a) * nyz + (i1 + b) * nz + i2 + c] - np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+                if v > best:
+                    best = v
+    return best
+
+
+@numba.njit(cache=True)
+def _uncertain_pairs(QA, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape, foff, flow, fgap,
+                     pairs, kind, groups, bounds, limit, listing, out):
+    """For each configuration ``QA[r]`` (2, 7) rad, the object pairs (indices of ``groups``) whose distance is
+    not shown to exceed ``limit`` (m) by a lower bound: sphere to sphere for the arms (their spheres cover them)
+    and the head and sonar (spheres), :func:`_bound_value` less the sphere's radius for the torso and pedestal
+    meshes, the objects' bounding spheres first. With ``listing``: one configuration, its pairs written to
+    ``out``, their count returned; without: ``out[r]`` = 1 where configuration r has any such pair (the search
+    stops at the first), 0 where none, and the count of ones returned. Arrays as in :func:`_pair_gradients`;
+    ``flow``, ``fgap``: the fields' lower bounds and gaps."""
+    o = np.empty((2, 7, 3))
+    z = np.empty((2, 7, 3))
+    R = np.empty((2, 7, 3, 3))
+    nb = len(bounds)
+    bw = np.empty((nb, 3))
+    ns = len(sr)
+    c = np.empty((ns, 3))
+    done = np.zeros(ns, dtype=np.bool_)  # sphere centres, computed when first needed
+    total = 0
+    for r in range(len(QA)):
+        _arm_frames(QA[r], MR, Mp, o, z, R)
+        for i in range(nb):
+            a, k = int(bounds[i, 0]), int(bounds[i, 1])
+            for x in range(3):
+                bw[i, x] = o[a, k, x] + R[a, k, x, 0] * bounds[i, 2] + R[a, k, x, 1] * bounds[i, 3] + R[a, k, x, 2] * bounds[i, 4]
+        done[:] = False
+        n = 0
+        for g in range(len(groups)):
+            mode, A, B = groups[g, 2], groups[g, 3], groups[g, 4]
+            if mode == 2:
+                gap = _bound_value(bw[A], fR, ft, forg, fh, fshape, flow, foff, fgap, B, limit + bounds[A, 5]) - bounds[A, 5]
+            else:
+                if mode == 0:
+                    dx, dy, dz, rb = bw[A, 0] - bw[B, 0], bw[A, 1] - bw[B, 1], bw[A, 2] - bw[B, 2], bounds[B, 5]
+                else:
+                    dx, dy, dz, rb = bw[A, 0] - bc[B, 0], bw[A, 1] - bc[B, 1], bw[A, 2] - bc[B, 2], br[B]
+                reach = limit + bounds[A, 5] + rb
+                gap = limit + 1.0 if dx * dx + dy * dy + dz * dz > reach * reach else limit
+            if gap > limit:
+                continue
+            hit = False
+            for p in range(groups[g, 0], groups[g, 1]):
+                i, j = pairs[p, 0], pairs[p, 1]
+                for side in range(2 if kind[p] == 0 else 1):
+                    s = i if side == 0 else j
+                    if not done[s]:
+                        a, k = sa[s], sj[s]
+                        for x in range(3):
+                            c[s, x] = (o[a, k, x] + R[a, k, x, 0] * sc[s, 0] + R[a, k, x, 1] * sc[s, 1]
+                                       + R[a, k, x, 2] * sc[s, 2])
+                        done[s] = True
+                if kind[p] == 2:
+                    d = _bound_value(c[i], fR, ft, forg, fh, fshape, flow, foff, fgap, j, limit + sr[i]) - sr[i]
+                else:
+                    if kind[p] == 0:
+                        dx, dy, dz, rj = c[i, 0] - c[j, 0], c[i, 1] - c[j, 1], c[i, 2] - c[j, 2], sr[j]
+                    else:
+                        dx, dy, dz, rj = c[i, 0] - bc[j, 0], c[i, 1] - bc[j, 1], c[i, 2] - bc[j, 2], br[j]
+                    d = np.sqrt(dx * dx + dy * dy + dz * dz) - sr[i] - rj
+                if d <= limit:
+                    hit = True
+                    break
+            if hit:
+                if listing:
+                    out[n] = g
+                n += 1
+                if not listing:
+                    break
+        if listing:
+            return n
+        out[r] = 1 if n else 0
+        total += out[r]
+    return total
+
+
 def _arm_of_joint(model, jid: int) -> tuple[int, int] | None:
     """(arm index, chain index 0..6) of the arm joint that moves joint ``jid`` (itself or its nearest
     arm ancestor), or None for the body."""
@@ -266,7 +399,8 @@ class SphereModel:
                     self.objects[oi] = ("body", [len(body_s) - 1])
                 elif hasattr(g, "num_tris"):
                     origin, h, vals = distance_field(g)
-                    fields.append((oi, W.rotation.copy(), W.translation.copy(), origin, h, vals))
+                    low, gap = distance_bound(g, origin, h, vals.shape)
+                    fields.append((oi, W.rotation.copy(), W.translation.copy(), origin, h, vals, low, gap))
                     self.objects[oi] = ("field", [len(fields) - 1])
                 else:
                     raise ValueError(f"{o.name}: no model for a body object of type {kind}")
@@ -284,6 +418,8 @@ class SphereModel:
         self.fshape = np.array([f[5].shape for f in fields], dtype=np.int64).reshape(-1, 3)
         self.foff = np.cumsum([0] + [f[5].size for f in fields[:-1]]).astype(np.int64)
         self.fvals = np.concatenate([f[5].ravel() for f in fields]) if fields else np.zeros(1)
+        self.flow = np.concatenate([f[6].ravel() for f in fields]) if fields else np.zeros(1)  #: distance_bound's
+        self.fgap = np.array([f[7] for f in fields])  #: m, each field's mesh inside its grid's box by this
         # the sphere pairs of every object pair; obj_pair[p]: the index of p's object pair in collision.pairs
         # each arm object's bounding sphere in its joint's frame: (arm, joint, centre, radius)
         bound_of, bounds = {}, []
@@ -317,7 +453,13 @@ class SphereModel:
         P = len(self.kind)
         self._k, self._d, self._g = np.empty(P, dtype=np.int64), np.empty(P), np.empty((P, 14))
         self._lower = np.empty(2)
+        self._uncertain = np.empty(len(self.groups), dtype=np.int64)
+        self._bound_args = (self.MR, self.Mp, self.sa, self.sj, self.sc, self.sr, self.bc, self.br, self.fR, self.ft,
+                            self.forg, self.fh, self.fshape, self.foff, self.flow, self.fgap, self.pairs, self.kind,
+                            self.groups, self.bounds)
         self.near(np.zeros(14), 0.0)  # compile or load the machine code now
+        self.uncertain(np.zeros(14), 0.0)
+        self.uncertain_rows(np.zeros((1, 14)), 0.0)
 
     def args(self) -> tuple:
         """The model's arrays in :func:`_pair_gradients`' order (from ``sa`` to ``bounds``)."""
@@ -330,6 +472,22 @@ class SphereModel:
         qa = np.ascontiguousarray(arm_q, dtype=float).reshape(2, 7)
         n = _pair_gradients(qa, self.MR, self.Mp, *self.args(), float(limit), self._k, self._d, self._g, self._lower)
         return self._k[:n].copy(), self._d[:n].copy(), self._g[:n].copy()
+
+    def uncertain(self, arm_q: np.ndarray, limit: float) -> np.ndarray:
+        """The object pairs (indices into the collision checker's ``pairs``) at ``arm_q`` (14,) rad, ARM_JOINTS
+        order, that a lower bound does not show to be more than ``limit`` (m) apart (:func:`_uncertain_pairs`):
+        the others are farther than ``limit`` apart, whatever coal measures (the certificate of
+        :meth:`~baxter_sim.collision.SelfCollision.in_collision`)."""
+        qa = np.ascontiguousarray(arm_q, dtype=float).reshape(1, 2, 7)
+        n = _uncertain_pairs(qa, *self._bound_args, float(limit), True, self._uncertain)
+        return self._uncertain[:n]
+
+    def uncertain_rows(self, arm_qs: np.ndarray, limit: float) -> np.ndarray:
+        """(N,) bool: which configurations of ``arm_qs`` (N, 14) rad have a pair that :meth:`uncertain` would name."""
+        qa = np.ascontiguousarray(arm_qs, dtype=float).reshape(-1, 2, 7)
+        out = np.empty(len(qa), dtype=np.int64)
+        _uncertain_pairs(qa, *self._bound_args, float(limit), False, out)
+        return out.astype(bool)
 
     def object_distances(self, arm_q: np.ndarray) -> np.ndarray:
         """(n_object_pairs,) m: each object pair's distance (the least of its sphere pairs', less offsets)."""
