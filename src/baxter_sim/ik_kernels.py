@@ -205,7 +205,7 @@ LEVER = 1.5
 @numba.njit(cache=True)
 def _solve_clear(qa, MR, Mp, targets, pull, w, lam, lower, upper, max_step, freeze, step_tol, iters,
                  sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape, foff, fvals, pairs, kind, offset, groups, bounds,
-                 reach, weight, out_k, out_d, out_g, least):
+                 links, supers, gsuper, reach, weight, out_k, out_d, out_g, least):
     """:func:`_solve` with the collision term: sphere pairs (:func:`baxter_sim.spheres._pair_gradients`)
     closer than ``reach`` (m) add ``weight`` (reach - d)^2 to the cost, both arms then solved as one
     14 x 14 system (arm-arm pairs couple them). The pairs are not evaluated again while the joint steps
@@ -223,7 +223,7 @@ def _solve_clear(qa, MR, Mp, targets, pull, w, lam, lower, upper, max_step, free
         m = 0
         if budget <= 0.0:
             m = _pair_gradients(qa, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape, foff, fvals, pairs,
-                                kind, offset, groups, bounds, reach, out_k, out_d, out_g, least)
+                                kind, offset, groups, bounds, links, supers, gsuper, reach, out_k, out_d, out_g, least)
             budget = least[0] - reach
             if m:
                 budget = 0.0  # near: evaluate every iteration
@@ -297,7 +297,7 @@ def _solve_clear(qa, MR, Mp, targets, pull, w, lam, lower, upper, max_step, free
 
 @numba.njit(cache=True)
 def _path_terms(X, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape, foff, fvals, pairs, kind, offset, groups,
-                bounds, reach, weight, out_k, out_d, out_g, least, Mc, gc):
+                bounds, links, supers, gsuper, reach, weight, out_k, out_d, out_g, least, Mc, gc):
     """The collision term of :meth:`BoneIK.smooth_path`, linearised at the frames ``X`` (T, 14) rad, added to
     ``Mc`` (T, 2, 7, 7) and ``gc`` (T, 2, 7): per pair closer than ``reach`` (m), ``weight`` (reach - d -
     g.(x - x_k))^2, each arm's part with the other arm held (the smoothing solves the arms apart); returns the
@@ -308,7 +308,7 @@ def _path_terms(X, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape, fof
         for i in range(14):
             qa[i // 7, i % 7] = X[k, i]
         m = _pair_gradients(qa, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape, foff, fvals, pairs, kind,
-                            offset, groups, bounds, reach, out_k, out_d, out_g, least)
+                            offset, groups, bounds, links, supers, gsuper, reach, out_k, out_d, out_g, least)
         total += m
         for p in range(m):
             for a in range(2):

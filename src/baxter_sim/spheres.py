@@ -141,9 +141,34 @@ def _field_value(c, ci, fRs, fts, origins, hs, shapes, vals, offs, f, grad):
     return v + out
 
 
+@numba.njit(cache=True, inline="always")
+def _field_floor(c, ci, fRs, fts, origins, hs, shapes, vals, offs, f):
+    """A cheap floor (m) under :func:`_field_value` at world point ``c[ci]``: the nearest grid point's value less
+    the grid cell's diagonal (the interpolation lies between its corners' values, which are within a diagonal of
+    the nearest and, away from the surface, of one sign); outside the grid, as :func:`_field_value` has it, less
+    the same. For skipping far pairs only."""
+    h = hs[f]
+    p0, p1, p2 = c[ci, 0] - fts[f, 0], c[ci, 1] - fts[f, 1], c[ci, 2] - fts[f, 2]
+    beyond = 0.0
+    idx = offs[f]
+    stride = shapes[f, 1] * shapes[f, 2]
+    for i in range(3):
+        u = (fRs[f, 0, i] * p0 + fRs[f, 1, i] * p1 + fRs[f, 2, i] * p2 - origins[f, i]) / h
+        top = shapes[f, i] - 1.0
+        if u < 0.0:
+            beyond = max(beyond, -u * h)
+            u = 0.0
+        elif u > top:
+            beyond = max(beyond, (u - top) * h)
+            u = top
+        idx += int(u + 0.5) * stride
+        stride = shapes[f, 2] if i == 0 else 1
+    return vals[idx] + beyond - 1.7320508075688772 * h
+
+
 @numba.njit(cache=True)
 def _pair_gradients(qa, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape, foff, fvals,
-                    pairs, kind, offset, groups, bounds, limit, out_k, out_d, out_g, lower):
+                    pairs, kind, offset, groups, bounds, links, supers, gsuper, limit, out_k, out_d, out_g, lower):
     """Distances (m) and gradients (m/rad, w.r.t. the 14 arm joints) of the sphere pairs at ``qa``
     (2, 7) rad whose distance is below ``limit``: their count n; ``out_k[:n]`` the pair indices,
     ``out_d[:n]`` the distances, ``out_g[:n]`` (n, 14) the gradients.
@@ -155,8 +180,9 @@ def _pair_gradients(qa, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape
     1 a body sphere, 2 a field; its distance less ``offset[p]``. Broad phase: the pairs of object
     pair g are ``groups[g, 0]:groups[g, 1]``; where ``groups[g, 2]`` >= 0 it is skipped when the
     bounding spheres of the arm spheres ``bounds[g, 0]``, ``bounds[g, 1]`` (sphere index ranges of the
-    two objects, the second a body sphere range for kind 1) are ``limit`` apart. ``lower[0]``: a lower
-    bound (m) on every pair's distance."""
+    two objects, the second a body sphere range for kind 1) are ``limit`` apart; before that, the groups of
+    ``supers[gsuper[g]]`` (the links' bounding spheres: see :func:`_uncertain_pairs`) are skipped together when
+    their links are. ``lower[0]``: a lower bound (m) on every pair's distance."""
     o = np.empty((2, 7, 3))
     z = np.empty((2, 7, 3))
     R = np.empty((2, 7, 3, 3))
@@ -177,10 +203,33 @@ def _pair_gradients(qa, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape
         a, k = int(bounds[i, 0]), int(bounds[i, 1])
         for x in range(3):
             bw[i, x] = o[a, k, x] + R[a, k, x, 0] * bounds[i, 2] + R[a, k, x, 1] * bounds[i, 3] + R[a, k, x, 2] * bounds[i, 4]
+    nl = len(links)
+    lw = np.empty((nl, 3))
+    for i in range(nl):
+        a, k = int(links[i, 0]), int(links[i, 1])
+        for x in range(3):
+            lw[i, x] = o[a, k, x] + R[a, k, x, 0] * links[i, 2] + R[a, k, x, 1] * links[i, 3] + R[a, k, x, 2] * links[i, 4]
+    sgap = np.full(len(supers), np.nan)  # the link-level gaps, computed when first needed
     for g in range(len(groups)):
+        u = gsuper[g]
+        if np.isnan(sgap[u]):
+            smode, LA, LB = supers[u, 2], supers[u, 3], supers[u, 4]
+            if smode == 2:
+                sgap[u] = _field_floor(lw, LA, fR, ft, forg, fh, fshape, fvals, foff, LB) - links[LA, 5] - FIELD_ERROR
+            else:
+                if smode == 0:
+                    dx, dy, dz, rb = lw[LA, 0] - lw[LB, 0], lw[LA, 1] - lw[LB, 1], lw[LA, 2] - lw[LB, 2], links[LB, 5]
+                else:
+                    dx, dy, dz, rb = lw[LA, 0] - bc[LB, 0], lw[LA, 1] - bc[LB, 1], lw[LA, 2] - bc[LB, 2], br[LB]
+                sgap[u] = np.sqrt(dx * dx + dy * dy + dz * dz) - links[LA, 5] - rb
+        if sgap[u] >= limit:
+            least = min(least, sgap[u])
+            continue
         mode, A, B = groups[g, 2], groups[g, 3], groups[g, 4]
         if mode == 2:
-            gap = _field_value(bw, A, fR, ft, forg, fh, fshape, fvals, foff, B, nv) - bounds[A, 5] - FIELD_ERROR
+            gap = _field_floor(bw, A, fR, ft, forg, fh, fshape, fvals, foff, B) - bounds[A, 5] - FIELD_ERROR
+            if gap < limit:
+                gap = _field_value(bw, A, fR, ft, forg, fh, fshape, fvals, foff, B, nv) - bounds[A, 5] - FIELD_ERROR
         else:
             if mode == 0:
                 dx, dy, dz, rb = bw[A, 0] - bw[B, 0], bw[A, 1] - bw[B, 1], bw[A, 2] - bw[B, 2], bounds[B, 5]
@@ -268,74 +317,104 @@ def _bound_value(x, fRs, fts, origins, hs, shapes, low, offs, gaps, f, enough):
     return best
 
 
+@numba.njit(cache=True, inline="always")
+def _sphere_gap(x, r, limit, fR, ft, forg, fh, fshape, flow, foff, fgap, mode, y, ry):
+    """Whether a sphere at ``x`` of radius ``r`` may come within ``limit`` (m) of: (mode 0, 1) a sphere at ``y`` of
+    radius ``ry``, or (mode 2) field ``int(ry)``'s mesh, by its lower bounds (:func:`_bound_value`)."""
+    if mode == 2:
+        return _bound_value(x, fR, ft, forg, fh, fshape, flow, foff, fgap, int(ry), limit + r) - r <= limit
+    dx, dy, dz = x[0] - y[0], x[1] - y[1], x[2] - y[2]
+    reach = limit + r + ry
+    return dx * dx + dy * dy + dz * dz <= reach * reach
+
+
 @numba.njit(cache=True)
 def _uncertain_pairs(QA, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape, foff, flow, fgap,
-                     pairs, kind, groups, bounds, limit, listing, out):
+                     pairs, kind, groups, bounds, links, supers, order, limit, listing, out):
     """For each configuration ``QA[r]`` (2, 7) rad, the object pairs (indices of ``groups``) whose distance is
     not shown to exceed ``limit`` (m) by a lower bound: sphere to sphere for the arms (their spheres cover them)
     and the head and sonar (spheres), :func:`_bound_value` less the sphere's radius for the torso and pedestal
-    meshes, the objects' bounding spheres first. With ``listing``: one configuration, its pairs written to
-    ``out``, their count returned; without: ``out[r]`` = 1 where configuration r has any such pair (the search
-    stops at the first), 0 where none, and the count of ones returned. Arrays as in :func:`_pair_gradients`;
-    ``flow``, ``fgap``: the fields' lower bounds and gaps."""
+    meshes; first the links' bounding spheres (``links``: arm, joint, centre in its frame, radius; ``supers``:
+    the object pairs ``order[supers[u, 0]:supers[u, 1]]`` of link ``supers[u, 3]`` against link, body sphere or
+    field ``supers[u, 4]`` by mode ``supers[u, 2]``), then the objects' (``bounds``), then their spheres. With
+    ``listing``: one configuration, its pairs written to ``out``, their count returned; without: ``out[r]`` = 1
+    where configuration r has any such pair (the search stops at the first), 0 where none, and the count of ones
+    returned. Arrays as in :func:`_pair_gradients`; ``flow``, ``fgap``: the fields' lower bounds and gaps."""
     o = np.empty((2, 7, 3))
     z = np.empty((2, 7, 3))
     R = np.empty((2, 7, 3, 3))
-    nb = len(bounds)
+    nb, nl, ns = len(bounds), len(links), len(sr)
     bw = np.empty((nb, 3))
-    ns = len(sr)
+    lw = np.empty((nl, 3))
     c = np.empty((ns, 3))
     done = np.zeros(ns, dtype=np.bool_)  # sphere centres, computed when first needed
+    bdone = np.zeros(nb, dtype=np.bool_)  # objects' bounding-sphere centres, likewise
     total = 0
     for r in range(len(QA)):
         _arm_frames(QA[r], MR, Mp, o, z, R)
-        for i in range(nb):
-            a, k = int(bounds[i, 0]), int(bounds[i, 1])
+        for i in range(nl):
+            a, k = int(links[i, 0]), int(links[i, 1])
             for x in range(3):
-                bw[i, x] = o[a, k, x] + R[a, k, x, 0] * bounds[i, 2] + R[a, k, x, 1] * bounds[i, 3] + R[a, k, x, 2] * bounds[i, 4]
+                lw[i, x] = o[a, k, x] + R[a, k, x, 0] * links[i, 2] + R[a, k, x, 1] * links[i, 3] + R[a, k, x, 2] * links[i, 4]
         done[:] = False
+        bdone[:] = False
         n = 0
-        for g in range(len(groups)):
-            mode, A, B = groups[g, 2], groups[g, 3], groups[g, 4]
-            if mode == 2:
-                gap = _bound_value(bw[A], fR, ft, forg, fh, fshape, flow, foff, fgap, B, limit + bounds[A, 5]) - bounds[A, 5]
+        for u in range(len(supers)):
+            if n and not listing:
+                break
+            mode, A, B = supers[u, 2], supers[u, 3], supers[u, 4]
+            if mode == 0:
+                near = _sphere_gap(lw[A], links[A, 5], limit, fR, ft, forg, fh, fshape, flow, foff, fgap, 0, lw[B], links[B, 5])
+            elif mode == 1:
+                near = _sphere_gap(lw[A], links[A, 5], limit, fR, ft, forg, fh, fshape, flow, foff, fgap, 1, bc[B], br[B])
             else:
-                if mode == 0:
-                    dx, dy, dz, rb = bw[A, 0] - bw[B, 0], bw[A, 1] - bw[B, 1], bw[A, 2] - bw[B, 2], bounds[B, 5]
-                else:
-                    dx, dy, dz, rb = bw[A, 0] - bc[B, 0], bw[A, 1] - bc[B, 1], bw[A, 2] - bc[B, 2], br[B]
-                reach = limit + bounds[A, 5] + rb
-                gap = limit + 1.0 if dx * dx + dy * dy + dz * dz > reach * reach else limit
-            if gap > limit:
+                near = _sphere_gap(lw[A], links[A, 5], limit, fR, ft, forg, fh, fshape, flow, foff, fgap, 2, lw[A], float(B))
+            if not near:
                 continue
-            hit = False
-            for p in range(groups[g, 0], groups[g, 1]):
-                i, j = pairs[p, 0], pairs[p, 1]
-                for side in range(2 if kind[p] == 0 else 1):
-                    s = i if side == 0 else j
-                    if not done[s]:
-                        a, k = sa[s], sj[s]
+            for gi in range(supers[u, 0], supers[u, 1]):
+                g = order[gi]
+                mode, A, B = groups[g, 2], groups[g, 3], groups[g, 4]
+                for e in range(2 if mode == 0 else 1):
+                    i = A if e == 0 else B
+                    if not bdone[i]:
+                        a, k = int(bounds[i, 0]), int(bounds[i, 1])
                         for x in range(3):
-                            c[s, x] = (o[a, k, x] + R[a, k, x, 0] * sc[s, 0] + R[a, k, x, 1] * sc[s, 1]
-                                       + R[a, k, x, 2] * sc[s, 2])
-                        done[s] = True
-                if kind[p] == 2:
-                    d = _bound_value(c[i], fR, ft, forg, fh, fshape, flow, foff, fgap, j, limit + sr[i]) - sr[i]
+                            bw[i, x] = (o[a, k, x] + R[a, k, x, 0] * bounds[i, 2] + R[a, k, x, 1] * bounds[i, 3]
+                                        + R[a, k, x, 2] * bounds[i, 4])
+                        bdone[i] = True
+                if mode == 0:
+                    near = _sphere_gap(bw[A], bounds[A, 5], limit, fR, ft, forg, fh, fshape, flow, foff, fgap, 0, bw[B], bounds[B, 5])
+                elif mode == 1:
+                    near = _sphere_gap(bw[A], bounds[A, 5], limit, fR, ft, forg, fh, fshape, flow, foff, fgap, 1, bc[B], br[B])
                 else:
+                    near = _sphere_gap(bw[A], bounds[A, 5], limit, fR, ft, forg, fh, fshape, flow, foff, fgap, 2, bw[A], float(B))
+                if not near:
+                    continue
+                hit = False
+                for p in range(groups[g, 0], groups[g, 1]):
+                    i, j = pairs[p, 0], pairs[p, 1]
+                    for e in range(2 if kind[p] == 0 else 1):
+                        t = i if e == 0 else j
+                        if not done[t]:
+                            a, k = sa[t], sj[t]
+                            for x in range(3):
+                                c[t, x] = (o[a, k, x] + R[a, k, x, 0] * sc[t, 0] + R[a, k, x, 1] * sc[t, 1]
+                                           + R[a, k, x, 2] * sc[t, 2])
+                            done[t] = True
                     if kind[p] == 0:
-                        dx, dy, dz, rj = c[i, 0] - c[j, 0], c[i, 1] - c[j, 1], c[i, 2] - c[j, 2], sr[j]
+                        hit = _sphere_gap(c[i], sr[i], limit, fR, ft, forg, fh, fshape, flow, foff, fgap, 0, c[j], sr[j])
+                    elif kind[p] == 1:
+                        hit = _sphere_gap(c[i], sr[i], limit, fR, ft, forg, fh, fshape, flow, foff, fgap, 1, bc[j], br[j])
                     else:
-                        dx, dy, dz, rj = c[i, 0] - bc[j, 0], c[i, 1] - bc[j, 1], c[i, 2] - bc[j, 2], br[j]
-                    d = np.sqrt(dx * dx + dy * dy + dz * dz) - sr[i] - rj
-                if d <= limit:
-                    hit = True
-                    break
-            if hit:
-                if listing:
-                    out[n] = g
-                n += 1
-                if not listing:
-                    break
+                        hit = _sphere_gap(c[i], sr[i], limit, fR, ft, forg, fh, fshape, flow, foff, fgap, 2, c[i], float(j))
+                    if hit:
+                        break
+                if hit:
+                    if listing:
+                        out[n] = g
+                    n += 1
+                    if not listing:
+                        break
         if listing:
             return n
         out[r] = 1 if n else 0
@@ -445,6 +524,32 @@ class SphereModel:
                     obj_pair.append(n)
         self.groups = np.array(groups, dtype=np.int64).reshape(-1, 5)
         self.bounds = np.array(bounds, dtype=float).reshape(-1, 6)
+        # the certificate's first test (_uncertain_pairs): each arm link's bounding sphere (all its objects' spheres),
+        # and the object pairs grouped by (link, link / body sphere / field)
+        link_of, links = {}, []
+        for key in sorted({(int(b[0]), int(b[1])) for b in bounds}):
+            idx = [i for i, (kind_o, ix) in self.objects.items() if kind_o == "arm" for i in ix
+                   if (self.sa[i], self.sj[i]) == key]
+            cs, rs = self.sc[idx], self.sr[idx]
+            mid = 0.5 * (cs.min(0) + cs.max(0))
+            link_of[key] = len(links)
+            links.append((*key, *mid, float((np.linalg.norm(cs - mid, axis=1) + rs).max())))
+        self.links = np.array(links, dtype=float).reshape(-1, 6)
+        obj_link = [link_of[(int(b[0]), int(b[1]))] for b in bounds]
+        partner = [(obj_link[g[3]], int(g[2]), obj_link[g[4]] if g[2] == 0 else int(g[4])) for g in groups]
+        order = sorted(range(len(groups)), key=lambda g: partner[g])
+        supers = []
+        for g in order:
+            if supers and supers[-1][5:] == [*partner[g]]:
+                supers[-1][1] += 1
+            else:
+                start = supers[-1][1] if supers else 0
+                supers.append([start, start + 1, partner[g][1], partner[g][0], partner[g][2], *partner[g]])
+        self.supers = np.array([u[:5] for u in supers], dtype=np.int64).reshape(-1, 5)
+        self.order = np.array(order, dtype=np.int64)
+        self.gsuper = np.empty(len(groups), dtype=np.int64)  #: each object pair's entry of ``supers``
+        for u, (a, b) in enumerate(self.supers[:, :2]):
+            self.gsuper[self.order[a:b]] = u
         self.pairs = np.array(pairs, dtype=np.int64).reshape(-1, 2)
         self.kind = np.array(kind, dtype=np.int64)
         self.offset = np.array(offset)
@@ -456,15 +561,16 @@ class SphereModel:
         self._uncertain = np.empty(len(self.groups), dtype=np.int64)
         self._bound_args = (self.MR, self.Mp, self.sa, self.sj, self.sc, self.sr, self.bc, self.br, self.fR, self.ft,
                             self.forg, self.fh, self.fshape, self.foff, self.flow, self.fgap, self.pairs, self.kind,
-                            self.groups, self.bounds)
+                            self.groups, self.bounds, self.links, self.supers, self.order)
         self.near(np.zeros(14), 0.0)  # compile or load the machine code now
         self.uncertain(np.zeros(14), 0.0)
         self.uncertain_rows(np.zeros((1, 14)), 0.0)
 
     def args(self) -> tuple:
-        """The model's arrays in :func:`_pair_gradients`' order (from ``sa`` to ``bounds``)."""
+        """The model's arrays in :func:`_pair_gradients`' order (from ``sa`` to ``gsuper``)."""
         return (self.sa, self.sj, self.sc, self.sr, self.bc, self.br, self.fR, self.ft, self.forg, self.fh,
-                self.fshape, self.foff, self.fvals, self.pairs, self.kind, self.offset, self.groups, self.bounds)
+                self.fshape, self.foff, self.fvals, self.pairs, self.kind, self.offset, self.groups, self.bounds,
+                self.links, self.supers, self.gsuper)
 
     def near(self, arm_q: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(pair indices, distances (m), gradients (n, 14) m/rad) of the sphere pairs closer than
