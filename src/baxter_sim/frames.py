@@ -78,10 +78,7 @@ class FrameSolver:
         (T, 2, 2, 3) (:func:`~baxter_sim.retarget.human_bones`); the frames that failed the mesh check
         after the smoothing; one colliding pair named at the first frame of each run of them;
         (T - 1,) bool: segments whose checked path came within ``repair_margin`` of a contact)."""
-        q = np.empty((len(bones), len(self.rest_posture)))
-        seed = None
-        for k, b in enumerate(bones):
-            q[k] = seed = self.ik.solve(b, seed)
+        q = self.ik.solve_clip(bones)
         if self.smooth_weights is not None:
             q = self.smooth(q, bones)
         return self.verify(q, bones)

@@ -64,7 +64,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg import solveh_banded
 
-from .ik_kernels import _arm_kinematics, _bone_vectors, _path_terms, _solve, _solve_clear
+from .ik_kernels import _arm_kinematics, _bone_vectors, _path_terms, _solve, _solve_clear, _solve_clip
 from .robot import ARMS, ARM_JOINTS, Baxter, arm_joint_names
 from .spheres import SphereModel, arm_chains
 
@@ -148,6 +148,9 @@ class BoneIK:
         self.solve(self.link_directions(self.posture), self.posture)
         self.bone_jacobians(self.posture)
         self.bone_vectors(self.posture[None])
+        if self.spheres is not None:  # and the clip's solve and the smoothing's collision term
+            self.solve_clip(self.link_directions(self.posture)[None])
+            self.smooth_path(np.repeat(self.posture[None], 3, axis=0), np.ones(14), np.ones(14))
 
     # -- forward quantities ------------------------------------------------------------
     def full_q(self, arm_q: np.ndarray) -> np.ndarray:
@@ -205,6 +208,23 @@ class BoneIK:
                                            cfg.clearance if clearance is None else clearance,
                                            cfg.collision_weight, *self._near)
         return qa.reshape(14)
+
+    def solve_clip(self, bones: np.ndarray) -> np.ndarray:
+        """(T, 14) rad: :meth:`solve` of each frame of ``bones`` (T, 2, 2, 3), frame 0 from the posture, each later
+        one warm-started from the one before; with the collision term, in one compiled call (the same solutions)."""
+        bones = np.ascontiguousarray(bones, dtype=float)
+        if self.spheres is None or len(bones) == 0:
+            out, seed = np.empty((len(bones), 14)), None
+            for k, b in enumerate(bones):
+                out[k] = seed = self.solve(b, seed)
+            return out
+        cfg = self.config
+        out = np.empty((len(bones), 14))
+        _solve_clip(bones, np.array([self.upper_arm_length, self.forearm_length]), self.posture.reshape(2, 7),
+                    cfg.posture_weight, cfg.smooth_weight, cfg.damping, self._MR, self._Mp, self.lower.reshape(2, 7),
+                    self.upper.reshape(2, 7), cfg.max_step, 1e6, cfg.step_tol, cfg.max_iters, cfg.first_frame_iters,
+                    *self.spheres.args(), cfg.clearance, cfg.collision_weight, *self._near, out)
+        return out
 
     # -- the whole clip -----------------------------------------------------------------
     def bone_jacobians(self, arm_q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

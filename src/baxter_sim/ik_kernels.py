@@ -323,3 +323,42 @@ def _path_terms(X, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape, fof
                     for j in range(7):
                         Mc[k, a, i, j] += weight * gi * out_g[p, 7 * a + j]
     return total
+
+
+@numba.njit(cache=True)
+def _solve_clip(bones, lengths, posture, wp, ws, damping, MR, Mp, lower, upper, max_step, freeze, step_tol,
+                iters, first_iters, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape, foff, fvals, pairs, kind,
+                offset, groups, bounds, links, supers, gsuper, reach, weight, out_k, out_d, out_g, least, Q):
+    """:meth:`BoneIK.solve` of every frame of ``bones`` (T, 2, 2, 3) into ``Q`` (T, 14), as the per-frame calls
+    make it: frame 0 from ``posture`` (2, 7) with ``first_iters`` and no smoothness term, each later frame
+    warm-started from the one before (``iters``, smoothness weight ``ws``); the same arithmetic in the same
+    order, in one call (a call of :func:`_solve_clear` from Python took ~25 us of its ~100 us in argument
+    passing and set-up)."""
+    targets = np.empty((2, 6))
+    pull = np.empty((2, 7))
+    qa = np.empty((2, 7))
+    for k in range(len(bones)):
+        if k == 0:
+            for a in range(2):
+                for i in range(7):
+                    qa[a, i] = posture[a, i]
+            n_it, s = first_iters, 0.0
+        else:
+            for a in range(2):
+                for i in range(7):
+                    qa[a, i] = min(max(Q[k - 1, 7 * a + i], lower[a, i]), upper[a, i])
+            n_it, s = iters, ws
+        for a in range(2):
+            for x in range(3):
+                targets[a, x] = lengths[0] * bones[k, a, 0, x]
+                targets[a, 3 + x] = lengths[1] * bones[k, a, 1, x]
+        lam = damping**2 + wp + s
+        for a in range(2):
+            for i in range(7):
+                pull[a, i] = wp * posture[a, i] + s * qa[a, i]
+        _solve_clear(qa, MR, Mp, targets, pull, wp + s, lam, lower, upper, max_step, freeze, step_tol, n_it,
+                     sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape, foff, fvals, pairs, kind, offset, groups,
+                     bounds, links, supers, gsuper, reach, weight, out_k, out_d, out_g, least)
+        for a in range(2):
+            for i in range(7):
+                Q[k, 7 * a + i] = qa[a, i]

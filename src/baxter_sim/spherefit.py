@@ -116,7 +116,7 @@ def _winding_number(p: np.ndarray, V: np.ndarray, T: np.ndarray) -> float:
 
 
 def distance_field(g, spacing: float = FIELD_SPACING) -> tuple[np.ndarray, float, np.ndarray]:
-    """(origin (3,) m, spacing m, values (nx, ny, nz) m): the signed distance to mesh ``g`` (its own
+    """(origin (3,) m, spacing m, values (nx, ny, nz) float32 m): the signed distance to mesh ``g`` (its own
     frame) on a grid, negative inside, clamped to +-``FIELD_PAD``; keyed by the mesh, the parameters and
     :data:`FIELD_VERSION` (:func:`field_name`). Read from the package's copy (:data:`SHIPPED_FIELDS`) or the
     cache where the key is there, else built (45-130 s on a 2-core CPU) and cached."""
@@ -127,7 +127,7 @@ def distance_field(g, spacing: float = FIELD_SPACING) -> tuple[np.ndarray, float
     for p in (SHIPPED_FIELDS / name, path):
         if p.is_file():
             with np.load(p) as f:
-                return f["origin"], float(f["spacing"]), f["values"].astype(np.float64)
+                return f["origin"], float(f["spacing"]), f["values"]
     V, T = _mesh_arrays(g)
     S = surface_samples(g, FIELD_SAMPLES)
     lo, hi = S.min(0) - FIELD_PAD, S.max(0) + FIELD_PAD
@@ -153,7 +153,7 @@ def distance_field(g, spacing: float = FIELD_SPACING) -> tuple[np.ndarray, float
     tmp = path.with_suffix(".tmp.npz")
     np.savez_compressed(tmp, origin=lo, spacing=spacing, values=values)
     tmp.replace(path)
-    return lo, float(spacing), values.astype(np.float64)
+    return lo, float(spacing), values
 
 
 def _point_distances(g, P: np.ndarray) -> np.ndarray:
@@ -178,7 +178,7 @@ def _point_distances(g, P: np.ndarray) -> np.ndarray:
 
 
 def distance_bound(g, origin: np.ndarray, spacing: float, shape) -> tuple[np.ndarray, float]:
-    """(lower (nx, ny, nz) m, gap m): for the grid of mesh ``g``'s field (``origin``, ``spacing``, ``shape``), a
+    """(lower (nx, ny, nz) float32 m, gap m): for the grid of mesh ``g``'s field (``origin``, ``spacing``, ``shape``), a
     lower bound on the distance from each grid point to the mesh's triangles, and how far the mesh lies inside the
     grid's box on every side. What :class:`~baxter_sim.spheres.SphereModel`'s certificate rests on; a bound, not an
     estimate: the distance to the triangles (what coal's collision test measures a mesh by) is 1-Lipschitz, so a
@@ -195,7 +195,7 @@ def distance_bound(g, origin: np.ndarray, spacing: float, shape) -> tuple[np.nda
     for p in (SHIPPED_FIELDS / name, path):
         if p.is_file():
             with np.load(p) as f:
-                return f["lower"].astype(np.float64), float(f["gap"])
+                return f["lower"], float(f["gap"])
     shape = tuple(int(n) for n in shape)
     axes = [origin[k] + spacing * np.arange(shape[k]) for k in range(3)]
     stride = 4
@@ -222,7 +222,7 @@ def distance_bound(g, origin: np.ndarray, spacing: float, shape) -> tuple[np.nda
     low32 = np.where(low32.astype(np.float64) > lower, np.nextafter(low32, np.float32(-1)), low32)
     np.savez_compressed(tmp, lower=low32, gap=gap)
     tmp.replace(path)
-    return low32.astype(np.float64), gap
+    return low32, gap
 
 
 def bound_name(g, spacing: float = FIELD_SPACING) -> str:

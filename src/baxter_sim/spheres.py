@@ -117,8 +117,10 @@ def _field_value(c, ci, fRs, fts, origins, hs, shapes, vals, offs, f, grad):
     nz = shapes[f, 2]
     nyz = shapes[f, 1] * nz
     b = offs[f] + i0 * nyz + i1 * nz + i2
-    c000, c001, c010, c011 = vals[b], vals[b + 1], vals[b + nz], vals[b + nz + 1]
-    c100, c101, c110, c111 = vals[b + nyz], vals[b + nyz + 1], vals[b + nyz + nz], vals[b + nyz + nz + 1]
+    # float64 arithmetic on the float32 values (float32 with float32 would round in float32)
+    c000, c001, c010, c011 = float(vals[b]), float(vals[b + 1]), float(vals[b + nz]), float(vals[b + nz + 1])
+    c100, c101 = float(vals[b + nyz]), float(vals[b + nyz + 1])
+    c110, c111 = float(vals[b + nyz + nz]), float(vals[b + nyz + nz + 1])
     c00, c01 = c000 + f2 * (c001 - c000), c010 + f2 * (c011 - c010)
     c10, c11 = c100 + f2 * (c101 - c100), c110 + f2 * (c111 - c110)
     c0, c1 = c00 + f1 * (c01 - c00), c10 + f1 * (c11 - c10)
@@ -146,7 +148,8 @@ def _field_floor(c, ci, fRs, fts, origins, hs, shapes, vals, offs, f):
     """A cheap floor (m) under :func:`_field_value` at world point ``c[ci]``: the nearest grid point's value less
     the grid cell's diagonal (the interpolation lies between its corners' values, which are within a diagonal of
     the nearest and, away from the surface, of one sign); outside the grid, as :func:`_field_value` has it, less
-    the same. For skipping far pairs only."""
+    the same. For skipping far pairs only, where it is above 0 (then the cell's corners are all outside the mesh,
+    and the field there is the distance to the surface samples, which is 1-Lipschitz)."""
     h = hs[f]
     p0, p1, p2 = c[ci, 0] - fts[f, 0], c[ci, 1] - fts[f, 1], c[ci, 2] - fts[f, 2]
     beyond = 0.0
@@ -163,7 +166,7 @@ def _field_floor(c, ci, fRs, fts, origins, hs, shapes, vals, offs, f):
             u = top
         idx += int(u + 0.5) * stride
         stride = shapes[f, 2] if i == 0 else 1
-    return vals[idx] + beyond - 1.7320508075688772 * h
+    return float(vals[idx]) + beyond - 1.7320508075688772 * h
 
 
 @numba.njit(cache=True)
@@ -215,7 +218,8 @@ def _pair_gradients(qa, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape
         if np.isnan(sgap[u]):
             smode, LA, LB = supers[u, 2], supers[u, 3], supers[u, 4]
             if smode == 2:
-                sgap[u] = _field_floor(lw, LA, fR, ft, forg, fh, fshape, fvals, foff, LB) - links[LA, 5] - FIELD_ERROR
+                floor = _field_floor(lw, LA, fR, ft, forg, fh, fshape, fvals, foff, LB)
+                sgap[u] = floor - links[LA, 5] - FIELD_ERROR if floor > 0.0 else -np.inf
             else:
                 if smode == 0:
                     dx, dy, dz, rb = lw[LA, 0] - lw[LB, 0], lw[LA, 1] - lw[LB, 1], lw[LA, 2] - lw[LB, 2], links[LB, 5]
@@ -227,7 +231,8 @@ def _pair_gradients(qa, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape
             continue
         mode, A, B = groups[g, 2], groups[g, 3], groups[g, 4]
         if mode == 2:
-            gap = _field_floor(bw, A, fR, ft, forg, fh, fshape, fvals, foff, B) - bounds[A, 5] - FIELD_ERROR
+            gap = _field_floor(bw, A, fR, ft, forg, fh, fshape, fvals, foff, B)
+            gap = gap - bounds[A, 5] - FIELD_ERROR if gap > 0.0 else -np.inf
             if gap < limit:
                 gap = _field_value(bw, A, fR, ft, forg, fh, fshape, fvals, foff, B, nv) - bounds[A, 5] - FIELD_ERROR
         else:
@@ -242,6 +247,10 @@ def _pair_gradients(qa, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape
         for p in range(groups[g, 0], groups[g, 1]):
             i, j = pairs[p, 0], pairs[p, 1]
             if kind[p] == 2:
+                floor = _field_floor(c, i, fR, ft, forg, fh, fshape, fvals, foff, j)
+                if floor > 0.0 and floor - sr[i] - offset[p] >= limit:  # far: the floor is below the value
+                    least = min(least, floor - sr[i] - offset[p])
+                    continue
                 d = _field_value(c, i, fR, ft, forg, fh, fshape, fvals, foff, j, nv) - sr[i] - offset[p]
             else:
                 if kind[p] == 0:
@@ -302,7 +311,7 @@ def _bound_value(x, fRs, fts, origins, hs, shapes, low, offs, gaps, f, enough):
     nyz = shapes[f, 1] * nz
     a, b, c = int(l0 / h - i0 + 0.5), int(l1 / h - i1 + 0.5), int(l2 / h - i2 + 0.5)  # the nearest corner
     d0, d1, d2 = l0 - (i0 + a) * h, l1 - (i1 + b) * h, l2 - (i2 + c) * h
-    best = low[offs[f] + (i0 + a) * nyz + (i1 + b) * nz + i2 + c] - np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    best = float(low[offs[f] + (i0 + a) * nyz + (i1 + b) * nz + i2 + c]) - np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
     if best > enough:
         return best
     for a in range(2):
@@ -311,7 +320,7 @@ def _bound_value(x, fRs, fts, origins, hs, shapes, low, offs, gaps, f, enough):
             d1 = l1 - (i1 + b) * h
             for c in range(2):
                 d2 = l2 - (i2 + c) * h
-                v = low[offs[f] + (i0 + a) * nyz + (i1 + b) * nz + i2 + c] - np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+                v = float(low[offs[f] + (i0 + a) * nyz + (i1 + b) * nz + i2 + c]) - np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
                 if v > best:
                     best = v
     return best
@@ -496,8 +505,12 @@ class SphereModel:
         self.fh = np.array([f[4] for f in fields])
         self.fshape = np.array([f[5].shape for f in fields], dtype=np.int64).reshape(-1, 3)
         self.foff = np.cumsum([0] + [f[5].size for f in fields[:-1]]).astype(np.int64)
-        self.fvals = np.concatenate([f[5].ravel() for f in fields]) if fields else np.zeros(1)
-        self.flow = np.concatenate([f[6].ravel() for f in fields]) if fields else np.zeros(1)  #: distance_bound's
+        #: the signed fields' values, float64 (the collision term's arithmetic), made at the first use of
+        #: :meth:`args` (the IK's): a checker that only certifies (the bridge's) does not hold them (20 MB)
+        self._fvals = None
+        self._field_values = [f[5] for f in fields]
+        #: distance_bound's lower bounds, float32 as stored (the certificate reads them into float64: exact)
+        self.flow = np.concatenate([f[6].ravel() for f in fields]) if fields else np.zeros(1, np.float32)
         self.fgap = np.array([f[7] for f in fields])  #: m, each field's mesh inside its grid's box by this
         # the sphere pairs of every object pair; obj_pair[p]: the index of p's object pair in collision.pairs
         # each arm object's bounding sphere in its joint's frame: (arm, joint, centre, radius)
@@ -562,9 +575,17 @@ class SphereModel:
         self._bound_args = (self.MR, self.Mp, self.sa, self.sj, self.sc, self.sr, self.bc, self.br, self.fR, self.ft,
                             self.forg, self.fh, self.fshape, self.foff, self.flow, self.fgap, self.pairs, self.kind,
                             self.groups, self.bounds, self.links, self.supers, self.order)
-        self.near(np.zeros(14), 0.0)  # compile or load the machine code now
-        self.uncertain(np.zeros(14), 0.0)
+        self.uncertain(np.zeros(14), 0.0)  # compile or load the machine code now (the IK's: at its first use)
         self.uncertain_rows(np.zeros((1, 14)), 0.0)
+
+    @property
+    def fvals(self) -> np.ndarray:
+        """The signed fields' values, concatenated (float64), made when first asked for."""
+        if self._fvals is None:
+            vals = self._field_values
+            self._fvals = np.concatenate([v.ravel() for v in vals]).astype(np.float64) if vals else np.zeros(1)
+            self._field_values = None
+        return self._fvals
 
     def args(self) -> tuple:
         """The model's arrays in :func:`_pair_gradients`' order (from ``sa`` to ``gsuper``)."""
