@@ -62,6 +62,8 @@ SEGMENTS = {
     "retarget_node": (("t2a_retarget", "received_mono"), ("t2a_retarget", "handed_mono")),
     "to_bridge": (("t2a_retarget", "handed_mono"), ("baxter_bridge", "received_mono")),
     "bridge_check": (("baxter_bridge", "received_mono"), ("baxter_bridge", "handed_mono")),
+    "bridge_queue": (("baxter_bridge", "received_mono"), ("baxter_bridge", "picked_mono")),  # of bridge_check
+    "bridge_work": (("baxter_bridge", "picked_mono"), ("baxter_bridge", "handed_mono")),  # of bridge_check
     "to_motion": (("baxter_bridge", "handed_mono"), ("motion", "")),
 }
 SEED = 1000  #: sentence k of a side is generated with seed SEED + k (a Perform goal's seed)
@@ -201,7 +203,7 @@ def run_round(side: str, src: Path, n: int, offset: int, args, domain: int, work
                           float("nan"))
             marks = {"sent": o.t_sent, "motion": o.t_sent + (o.first_motion or float("nan"))}
             for e in o.events:
-                for key in ("received_mono", "handed_mono"):
+                for key in ("received_mono", "picked_mono", "handed_mono"):
                     if key in e.values:
                         marks.setdefault(f"{e.node}/{key}", float(e.values[key]))
             seg = {f"{name}_ms": (marks.get(f"{b[0]}/{b[1]}" if b[1] else b[0], float("nan"))

@@ -12,7 +12,7 @@ import numpy as np
 from .spheres import _pair_gradients
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _arm_kinematics(qa, MR, Mp, cur, J):
     """Bone vectors and their Jacobians of both arms at arm joint angles ``qa`` (2, 7) rad.
 
@@ -70,7 +70,7 @@ def _arm_kinematics(qa, MR, Mp, cur, J):
                 J[a, 3 + x, k] = Jp[2, x, k] - Jp[1, x, k]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _bone_vectors(X, MR, Mp, out):
     """``out`` (T, 2, 6) = the bone vectors of :func:`_arm_kinematics` at each frame of ``X`` (T, 14) rad."""
     qa = np.empty((2, 7))
@@ -81,7 +81,7 @@ def _bone_vectors(X, MR, Mp, out):
         _arm_kinematics(qa, MR, Mp, out[k], J)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _solve_spd7(A, b, x):
     """x = A^-1 b for a symmetric positive definite 7x7 A (Cholesky; A is overwritten by L)."""
     for i in range(7):
@@ -102,7 +102,7 @@ def _solve_spd7(A, b, x):
         x[i] = s / A[i, i]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _dls_step(cur, J, targets, qa, pull, w, lam, lower, upper, max_step, freeze):
     """One damped least-squares step of both arms (see the module docstring) from the bones
     ``cur`` and Jacobians ``J`` at ``qa`` (2, 7), in place on ``qa``; returns the largest joint
@@ -162,7 +162,7 @@ def _dls_step(cur, J, targets, qa, pull, w, lam, lower, upper, max_step, freeze)
     return step
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _solve(qa, MR, Mp, targets, pull, w, lam, lower, upper, max_step, freeze, step_tol, iters):
     """Up to ``iters`` steps of :func:`_dls_step` on ``qa`` (2, 7), in place, until the largest
     joint step is below ``step_tol``; returns the number of iterations."""
@@ -176,7 +176,7 @@ def _solve(qa, MR, Mp, targets, pull, w, lam, lower, upper, max_step, freeze, st
     return n
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _solve_spd(A, b, x, n):
     """x = A^-1 b for a symmetric positive definite n x n A (Cholesky; A is overwritten by L)."""
     for i in range(n):
@@ -202,7 +202,7 @@ def _solve_spd(A, b, x, n):
 LEVER = 1.5
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _solve_clear(qa, MR, Mp, targets, pull, w, lam, lower, upper, max_step, freeze, step_tol, iters,
                  sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape, foff, fvals, pairs, kind, offset, groups, bounds,
                  links, supers, gsuper, reach, weight, out_k, out_d, out_g, least):
@@ -295,7 +295,7 @@ def _solve_clear(qa, MR, Mp, targets, pull, w, lam, lower, upper, max_step, free
     return n
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _path_terms(X, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape, foff, fvals, pairs, kind, offset, groups,
                 bounds, links, supers, gsuper, reach, weight, out_k, out_d, out_g, least, Mc, gc):
     """The collision term of :meth:`BoneIK.smooth_path`, linearised at the frames ``X`` (T, 14) rad, added to
@@ -325,7 +325,7 @@ def _path_terms(X, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape, fof
     return total
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _solve_clip(bones, lengths, posture, wp, ws, damping, MR, Mp, lower, upper, max_step, freeze, step_tol,
                 iters, first_iters, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape, foff, fvals, pairs, kind,
                 offset, groups, bounds, links, supers, gsuper, reach, weight, out_k, out_d, out_g, least, Q):

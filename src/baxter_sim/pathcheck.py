@@ -19,7 +19,7 @@ import numpy as np
 import pinocchio as pin
 
 from .robot import JointLimits, load_baxter
-from .timescale import hermite_positions, segment_peaks
+from .timescale import hermite, hermite_positions, segment_peaks
 from .validate import TrajectoryError
 
 #: rad: the bridge checks the path for self-collision at points at most this far apart (largest joint change)
@@ -113,7 +113,9 @@ class PathChecker:
             if v is None:
                 pos = q[seg][None] + s[:, None, None] * (q[seg + 1] - q[seg])[None]
             else:
-                pos = hermite_positions(q, v, h, s)[:, seg]
+                # the segments of this step count only (hermite_positions would evaluate every segment)
+                pos = hermite(q[seg][None], q[seg + 1][None], v[seg][None], v[seg + 1][None], h[seg][None, :, None],
+                              s[:, None, None])
             ts.append((t[seg][None] + s[:, None] * h[seg][None]).T.reshape(-1))
             qs.append(pos.transpose(1, 0, 2).reshape(-1, q.shape[1]))
         ts, qs = np.concatenate([np.zeros(0)] + ts), np.concatenate(qs)

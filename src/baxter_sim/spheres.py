@@ -53,7 +53,7 @@ def arm_chains(model) -> tuple[np.ndarray, np.ndarray]:
             parent = jid
     return MR, Mp
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _arm_frames(qa, MR, Mp, o, z, R):
     """World origins ``o`` (2, 7, 3), axes ``z`` (2, 7, 3) and rotations ``R`` (2, 7, 3, 3) of the 7
     joints of both arms at ``qa`` (2, 7) rad, from Pinocchio's joint placements ``MR`` (2, 7, 3, 3),
@@ -85,7 +85,7 @@ def _arm_frames(qa, MR, Mp, o, z, R):
             o[a, k, 0], o[a, k, 1], o[a, k, 2] = px, py, pz
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, nogil=True, inline="always")
 def _field_value(c, ci, fRs, fts, origins, hs, shapes, vals, offs, f, grad):
     """Trilinear value of distance field ``f`` (values ``vals[offs[f]:]``) at world point ``c[ci]``;
     writes its world gradient ``grad`` (3,). The field's frame: world point = fR x + ft. Outside the
@@ -143,7 +143,7 @@ def _field_value(c, ci, fRs, fts, origins, hs, shapes, vals, offs, f, grad):
     return v + out
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, nogil=True, inline="always")
 def _field_floor(c, ci, fRs, fts, origins, hs, shapes, vals, offs, f):
     """A cheap floor (m) under :func:`_field_value` at world point ``c[ci]``: the nearest grid point's value less
     the grid cell's diagonal (the interpolation lies between its corners' values, which are within a diagonal of
@@ -169,7 +169,7 @@ def _field_floor(c, ci, fRs, fts, origins, hs, shapes, vals, offs, f):
     return float(vals[idx]) + beyond - 1.7320508075688772 * h
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _pair_gradients(qa, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape, foff, fvals,
                     pairs, kind, offset, groups, bounds, links, supers, gsuper, limit, out_k, out_d, out_g, lower):
     """Distances (m) and gradients (m/rad, w.r.t. the 14 arm joints) of the sphere pairs at ``qa``
@@ -287,7 +287,7 @@ def _pair_gradients(qa, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape
     return n
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, nogil=True, inline="always")
 def _bound_value(x, fRs, fts, origins, hs, shapes, low, offs, gaps, f, enough):
     """A lower bound (m) on the distance from world point ``x`` (3,) to the triangles of field ``f``'s mesh, from
     :func:`~baxter_sim.spherefit.distance_bound`'s values ``low[offs[f]:]`` on the field's grid: the nearest grid
@@ -326,7 +326,7 @@ def _bound_value(x, fRs, fts, origins, hs, shapes, low, offs, gaps, f, enough):
     return best
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, nogil=True, inline="always")
 def _sphere_gap(x, r, limit, fR, ft, forg, fh, fshape, flow, foff, fgap, mode, y, ry):
     """Whether a sphere at ``x`` of radius ``r`` may come within ``limit`` (m) of: (mode 0, 1) a sphere at ``y`` of
     radius ``ry``, or (mode 2) field ``int(ry)``'s mesh, by its lower bounds (:func:`_bound_value`)."""
@@ -337,7 +337,7 @@ def _sphere_gap(x, r, limit, fR, ft, forg, fh, fshape, flow, foff, fgap, mode, y
     return dx * dx + dy * dy + dz * dz <= reach * reach
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _uncertain_pairs(QA, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape, foff, flow, fgap,
                      pairs, kind, groups, bounds, links, supers, order, limit, listing, out):
     """For each configuration ``QA[r]`` (2, 7) rad, the object pairs (indices of ``groups``) whose distance is

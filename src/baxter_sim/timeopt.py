@@ -58,7 +58,7 @@ def spline_tangents(q: np.ndarray, dt: float) -> np.ndarray:
     return m
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _accel_roots(p, b, a, gaps, ng):
     """The largest u >= 0 with |p u^2 - b u| <= a on [0, u] and beyond its gaps: returns that
     bound; a gap (u1, u2) where p u^2 - b u < -a is appended to ``gaps``."""
@@ -78,7 +78,7 @@ def _accel_roots(p, b, a, gaps, ng):
     return np.inf, ng
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _velocity_bound(d, w0, w1, vmax):
     """The largest u = 1/h with |velocity| <= vmax all along the segment over ``d`` rad with end velocities
     ``w0``, ``w1`` (|w| < vmax, so that g below grows without bound at both ends). The velocity at s is
@@ -102,7 +102,7 @@ def _velocity_bound(d, w0, w1, vmax):
     return best
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _segment_hmin(dq, w0, w1, vmax, amax, hfloor, gaps, hstop=np.inf):
     """Shortest duration (s), at least ``hfloor``, of the Hermite segment over ``dq`` (J,) rad with end
     velocities ``w0``, ``w1`` (J,) rad/s (below ``vmax``) within ``vmax`` and ``amax`` (exact). With the end
@@ -129,7 +129,7 @@ def _segment_hmin(dq, w0, w1, vmax, amax, hfloor, gaps, hstop=np.inf):
     return 1.0 / u if u > 0.0 else np.inf
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _speeds(q, m, lo, hi, hfloor, levels, vmax, amax):
     """Path speeds (N,) from ``lo`` to ``hi`` at each knot and segment durations (N-1,) minimising the
     total duration (dynamic programming over ``levels`` speeds a knot)."""
@@ -201,23 +201,43 @@ def _lengthen(q, v, h, vmax, amax) -> np.ndarray:
     return h
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _overshoot_kernel(q, v, h, lower, upper, out):
+    """:func:`_overshoot` into ``out`` (N-1, J), element by element in the same arithmetic as the array form it
+    replaces (which took ~0.4 ms a call in NumPy's small-array overhead)."""
+    for k in range(len(h)):
+        hh = h[k]
+        for j in range(q.shape[1]):
+            q0, q1, v0, v1 = q[k, j], q[k + 1, j], v[k, j], v[k + 1, j]
+            d = q1 - q0
+            # velocity * h = A s^2 + B s + C
+            A = -6 * d + 3 * hh * (v0 + v1)
+            B = 6 * d - hh * (4 * v0 + 2 * v1)
+            C = hh * v0
+            disc = np.sqrt(max(B * B - 4 * A * C, 0.0))
+            bad = False
+            for r in range(3):
+                if r == 0:
+                    s = (-B + disc) / (2 * A)
+                elif r == 1:
+                    s = (-B - disc) / (2 * A)
+                else:
+                    s = -C / B if abs(B) > 0 else -1.0
+                if not (np.isfinite(s) and s > 0 and s < 1):
+                    s = 0.0
+                s2, s3 = s * s, s * s * s
+                p = (2 * s3 - 3 * s2 + 1) * q0 + (s3 - 2 * s2 + s) * hh * v0 + (-2 * s3 + 3 * s2) * q1 + (s3 - s2) * hh * v1
+                bad |= (p < lower[j] - 1e-9) or (p > upper[j] + 1e-9)
+            out[k, j] = bad
+
+
 def _overshoot(q, v, h, lower, upper) -> np.ndarray:
     """(N-1, J) bool: segments whose Hermite curve leaves [lower, upper] (exact: the position's
     extrema are where the velocity, a quadratic in s, is zero)."""
-    q0, q1, v0, v1, hh = q[:-1], q[1:], v[:-1], v[1:], h[:, None]
-    d = q1 - q0
-    # velocity * h = A s^2 + B s + C
-    A = -6 * d + 3 * hh * (v0 + v1)
-    B = 6 * d - hh * (4 * v0 + 2 * v1)
-    C = hh * v0
-    out = np.zeros(q0.shape, dtype=bool)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        disc = np.sqrt(np.maximum(B * B - 4 * A * C, 0.0))
-        for s in ((-B + disc) / (2 * A), (-B - disc) / (2 * A), np.where(np.abs(B) > 0, -C / B, -1.0)):
-            s = np.where(np.isfinite(s) & (s > 0) & (s < 1), s, 0.0)
-            s2, s3 = s * s, s * s * s
-            p = (2 * s3 - 3 * s2 + 1) * q0 + (s3 - 2 * s2 + s) * hh * v0 + (-2 * s3 + 3 * s2) * q1 + (s3 - s2) * hh * v1
-            out |= (p < lower - 1e-9) | (p > upper + 1e-9)
+    out = np.zeros((len(h), q.shape[1]), dtype=bool)
+    _overshoot_kernel(np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(v, dtype=float),
+                      np.ascontiguousarray(h, dtype=float), np.ascontiguousarray(np.broadcast_to(lower, q.shape[1:]), dtype=float),
+                      np.ascontiguousarray(np.broadcast_to(upper, q.shape[1:]), dtype=float), out)
     return out
 
 

@@ -85,7 +85,7 @@ from rclpy.serialization import deserialize_message
 from .actions import action_type
 from .convert import MAX_TRAJECTORY_BYTES, trajectory_arrays, trajectory_header, trajectory_request
 from .interface import (BRIDGE_NODE, CLOCK_TOPIC, FOLLOW_JOINT_TRAJECTORY_ACTION, HANDED_KEY, JOINT_STATES_TOPIC,
-                        RECEIVED_KEY,
+                        PICKED_KEY, RECEIVED_KEY,
                         REQUEST_READER_QOS, SENTENCE_WAIT_S, TOPIC_QOS, TRAJECTORY_TOPIC, Outcome)
 from .rostime import seconds, time_msg
 from .run import LatestWork, release_freed_memory, spin_node
@@ -165,7 +165,7 @@ class BridgeNode(Node):
         self._req_lock = threading.Lock()
         self._requests: dict[int, str] = {}
         self._notes: dict[int, str] = {}  #: trajectory id -> what its executing status adds (a stale stamp)
-        #: trajectory id -> its executing status's latency values (RECEIVED_KEY, HANDED_KEY, check_ms)
+        #: trajectory id -> its executing status's latency values (RECEIVED_KEY, PICKED_KEY, HANDED_KEY, check_ms)
         self._times: dict[int, dict] = {}
         self.pub_states = self.create_publisher(JointState, self.JOINT_STATES_TOPIC, TOPIC_QOS[JOINT_STATES_TOPIC])
         self.pub_clock = (self.create_publisher(Clock, self.CLOCK_TOPIC, TOPIC_QOS[CLOCK_TOPIC])
@@ -269,6 +269,7 @@ class BridgeNode(Node):
 
     def _check_and_execute(self, item: tuple[JointTrajectory, float]) -> None:
         msg, received = item
+        picked = time.monotonic()
         # learn the sentence now (waiting at most SENTENCE_WAIT_S): the physics thread's reports only look it up
         req = self._request(trajectory_request(msg), wait=SENTENCE_WAIT_S)
         try:
@@ -285,7 +286,8 @@ class BridgeNode(Node):
                     if ahead < -STALE_STAMP_S else "")
             with self._req_lock:
                 tid = self.sim.execute(traj, start_time=start, tolerances=DEFAULT_TOLERANCES, from_setpoint=True)
-                self._times[tid] = {RECEIVED_KEY: f"{received:.6f}", HANDED_KEY: f"{time.monotonic():.6f}",
+                self._times[tid] = {RECEIVED_KEY: f"{received:.6f}", PICKED_KEY: f"{picked:.6f}",
+                                    HANDED_KEY: f"{time.monotonic():.6f}",
                                     "check_ms": f"{check['check_ms']:.2f}"}
                 self._requests[tid] = req["request"]
                 if note:

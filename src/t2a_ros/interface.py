@@ -207,6 +207,8 @@ OUTCOME_KEY = "outcome"
 #: and given to the simulator)
 RECEIVED_KEY = "received_mono"
 HANDED_KEY = "handed_mono"
+#: the bridge only: when its work thread took the trajectory up (after the queue from the subscription's thread)
+PICKED_KEY = "picked_mono"
 #: statuses and log lines carry the first this many characters of a sentence
 SENTENCE_SHOWN = 200
 #: the prefix of the request id in the pose sequence's third dim label and the trajectory's frame_id
