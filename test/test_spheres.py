@@ -224,7 +224,7 @@ def test_the_bounds_hold_between_grid_points_and_reach_past_every_sphere(model):
     import coal
 
     from baxter_sim.spherefit import BOUND_CLAMP, FIELD_SPACING, _point_distances
-    from baxter_sim.spheres import _bound_value
+    from baxter_sim.certify import _bound_value
 
     robot, col, ik, *_ = model
     sm = col.spheres

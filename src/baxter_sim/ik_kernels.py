@@ -9,7 +9,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from .spheres import _pair_gradients
+from .sphere_kernels import _pair_gradients
 
 
 @numba.njit(cache=True, nogil=True)
@@ -206,7 +206,7 @@ LEVER = 1.5
 def _solve_clear(qa, MR, Mp, targets, pull, w, lam, lower, upper, max_step, freeze, step_tol, iters,
                  sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape, foff, fvals, pairs, kind, offset, groups, bounds,
                  links, supers, gsuper, reach, weight, out_k, out_d, out_g, least):
-    """:func:`_solve` with the collision term: sphere pairs (:func:`baxter_sim.spheres._pair_gradients`)
+    """:func:`_solve` with the collision term: sphere pairs (:func:`baxter_sim.sphere_kernels._pair_gradients`)
     closer than ``reach`` (m) add ``weight`` (reach - d)^2 to the cost, both arms then solved as one
     14 x 14 system (arm-arm pairs couple them). The pairs are not evaluated again while the joint steps
     since the last evaluation cannot have closed the gap to ``reach`` (bound :data:`LEVER`)."""
