@@ -10,7 +10,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from .sphere_kernels import _arm_frames
+from .sphere_kernels import _arm_frames, _place
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -63,6 +63,17 @@ def _sphere_gap(x, r, limit, fR, ft, forg, fh, fshape, flow, foff, fgap, mode, y
     return dx * dx + dy * dy + dz * dz <= reach * reach
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _level_near(W, S, mode, A, B, limit, bc, br, fR, ft, forg, fh, fshape, flow, foff, fgap):
+    """:func:`_sphere_gap` of bounding sphere ``A`` (world centres ``W``, radii ``S[:, 5]``) against, by ``mode``,
+    bounding sphere ``B`` (0), body sphere ``B`` (1) or field ``B`` (2)."""
+    if mode == 0:
+        return _sphere_gap(W[A], S[A, 5], limit, fR, ft, forg, fh, fshape, flow, foff, fgap, 0, W[B], S[B, 5])
+    if mode == 1:
+        return _sphere_gap(W[A], S[A, 5], limit, fR, ft, forg, fh, fshape, flow, foff, fgap, 1, bc[B], br[B])
+    return _sphere_gap(W[A], S[A, 5], limit, fR, ft, forg, fh, fshape, flow, foff, fgap, 2, W[A], float(B))
+
+
 @numba.njit(cache=True, nogil=True)
 def _uncertain_pairs(QA, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape, foff, flow, fgap,
                      pairs, kind, groups, bounds, links, supers, order, limit, listing, out):
@@ -88,23 +99,15 @@ def _uncertain_pairs(QA, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshap
     for r in range(len(QA)):
         _arm_frames(QA[r], MR, Mp, o, z, R)
         for i in range(nl):
-            a, k = int(links[i, 0]), int(links[i, 1])
-            for x in range(3):
-                lw[i, x] = o[a, k, x] + R[a, k, x, 0] * links[i, 2] + R[a, k, x, 1] * links[i, 3] + R[a, k, x, 2] * links[i, 4]
+            _place(links, i, o, R, lw)
         done[:] = False
         bdone[:] = False
         n = 0
         for u in range(len(supers)):
             if n and not listing:
                 break
-            mode, A, B = supers[u, 2], supers[u, 3], supers[u, 4]
-            if mode == 0:
-                near = _sphere_gap(lw[A], links[A, 5], limit, fR, ft, forg, fh, fshape, flow, foff, fgap, 0, lw[B], links[B, 5])
-            elif mode == 1:
-                near = _sphere_gap(lw[A], links[A, 5], limit, fR, ft, forg, fh, fshape, flow, foff, fgap, 1, bc[B], br[B])
-            else:
-                near = _sphere_gap(lw[A], links[A, 5], limit, fR, ft, forg, fh, fshape, flow, foff, fgap, 2, lw[A], float(B))
-            if not near:
+            if not _level_near(lw, links, supers[u, 2], supers[u, 3], supers[u, 4], limit, bc, br, fR, ft, forg, fh,
+                               fshape, flow, foff, fgap):
                 continue
             for gi in range(supers[u, 0], supers[u, 1]):
                 g = order[gi]
@@ -112,18 +115,9 @@ def _uncertain_pairs(QA, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshap
                 for e in range(2 if mode == 0 else 1):
                     i = A if e == 0 else B
                     if not bdone[i]:
-                        a, k = int(bounds[i, 0]), int(bounds[i, 1])
-                        for x in range(3):
-                            bw[i, x] = (o[a, k, x] + R[a, k, x, 0] * bounds[i, 2] + R[a, k, x, 1] * bounds[i, 3]
-                                        + R[a, k, x, 2] * bounds[i, 4])
+                        _place(bounds, i, o, R, bw)
                         bdone[i] = True
-                if mode == 0:
-                    near = _sphere_gap(bw[A], bounds[A, 5], limit, fR, ft, forg, fh, fshape, flow, foff, fgap, 0, bw[B], bounds[B, 5])
-                elif mode == 1:
-                    near = _sphere_gap(bw[A], bounds[A, 5], limit, fR, ft, forg, fh, fshape, flow, foff, fgap, 1, bc[B], br[B])
-                else:
-                    near = _sphere_gap(bw[A], bounds[A, 5], limit, fR, ft, forg, fh, fshape, flow, foff, fgap, 2, bw[A], float(B))
-                if not near:
+                if not _level_near(bw, bounds, mode, A, B, limit, bc, br, fR, ft, forg, fh, fshape, flow, foff, fgap):
                     continue
                 hit = False
                 for p in range(groups[g, 0], groups[g, 1]):

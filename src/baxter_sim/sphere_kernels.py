@@ -44,6 +44,15 @@ def _arm_frames(qa, MR, Mp, o, z, R):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def _place(rows, i, o, R, out):
+    """World centre ``out[i]`` of sphere ``rows[i]`` (arm, joint, centre in that joint's frame, ...) from the joints'
+    world origins ``o`` and rotations ``R`` (:func:`_arm_frames`)."""
+    a, k = int(rows[i, 0]), int(rows[i, 1])
+    for x in range(3):
+        out[i, x] = o[a, k, x] + R[a, k, x, 0] * rows[i, 2] + R[a, k, x, 1] * rows[i, 3] + R[a, k, x, 2] * rows[i, 4]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def _field_value(c, ci, fRs, fts, origins, hs, shapes, vals, offs, f, grad):
     """Trilinear value of distance field ``f`` (values ``vals[offs[f]:]``) at world point ``c[ci]``;
     writes its world gradient ``grad`` (3,). The field's frame: world point = fR x + ft. Outside the
@@ -158,18 +167,12 @@ def _pair_gradients(qa, MR, Mp, sa, sj, sc, sr, bc, br, fR, ft, forg, fh, fshape
     nv = np.empty(3)
     least = np.inf
     # the arm objects' bounding spheres (bounds: arm, joint, centre in its frame, radius)
-    nb = len(bounds)
-    bw = np.empty((nb, 3))
-    for i in range(nb):
-        a, k = int(bounds[i, 0]), int(bounds[i, 1])
-        for x in range(3):
-            bw[i, x] = o[a, k, x] + R[a, k, x, 0] * bounds[i, 2] + R[a, k, x, 1] * bounds[i, 3] + R[a, k, x, 2] * bounds[i, 4]
-    nl = len(links)
-    lw = np.empty((nl, 3))
-    for i in range(nl):
-        a, k = int(links[i, 0]), int(links[i, 1])
-        for x in range(3):
-            lw[i, x] = o[a, k, x] + R[a, k, x, 0] * links[i, 2] + R[a, k, x, 1] * links[i, 3] + R[a, k, x, 2] * links[i, 4]
+    bw = np.empty((len(bounds), 3))
+    for i in range(len(bounds)):
+        _place(bounds, i, o, R, bw)
+    lw = np.empty((len(links), 3))
+    for i in range(len(links)):
+        _place(links, i, o, R, lw)
     sgap = np.full(len(supers), np.nan)  # the link-level gaps, computed when first needed
     for g in range(len(groups)):
         u = gsuper[g]
