@@ -114,7 +114,7 @@ def main(argv=None) -> int:
     clips = load_dataset(a.data).clips
     robot = load_baxter()
     new, ref = Retargeter(robot), ref_mod.Retargeter(robot)
-    check = SelfCollision(robot, obb_meshes=False)
+    check = SelfCollision(robot, obb_meshes=False, certify=False)
     cpu = next((ln.split(":", 1)[1].strip() for ln in subprocess.run(["lscpu"], capture_output=True, text=True)
                 .stdout.splitlines() if ln.startswith("Model name")), "?")
     print(f"CPU: {cpu}; reference {a.ref} ({subprocess.run(['git', '-C', str(ROOT), 'rev-parse', '--short', a.ref], capture_output=True, text=True).stdout.strip()})")

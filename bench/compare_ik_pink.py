@@ -488,7 +488,7 @@ def main(argv=None) -> int:
     robot = load_baxter(with_collision=True)
     rt = Retargeter(robot, RetargetConfig())
     ik = rt.ik
-    check = SelfCollision(robot, rt.collision.margin, obb_meshes=False)  # the independent check
+    check = SelfCollision(robot, rt.collision.margin, obb_meshes=False, certify=False)  # the independent check
     methods = {}
     if not a.no_baselines:
         methods["retarget"] = lambda p: rt.retarget_with_info(p).trajectory.positions

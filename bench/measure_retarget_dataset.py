@@ -391,7 +391,7 @@ def main(argv=None) -> int:
         else:
             ap.error(f"unknown set {s!r}")
     # the independent check: coal on every pair, on the meshes as Pinocchio loads them (OBBRSS)
-    col = SelfCollision(robot, rt.collision.margin, obb_meshes=False)
+    col = SelfCollision(robot, rt.collision.margin, obb_meshes=False, certify=False)  # independent: coal alone
     topp = Toppra(lim["max_velocity"], lim["max_acceleration"], lim["frame_dt"]) if not a.no_toppra else None
     print(f"CPU: {cpu_name()}; reference {a.ref} ({names[f'ref {a.ref}']}) and this tree ({REPO}), interleaved")
     for w in workers.values():

@@ -330,7 +330,7 @@ def test_obb_meshes_give_the_loaded_meshes_answers(rt):
     ones, on configurations met while retargeting (IK solutions, repair bisection points)."""
     from baxter_sim.collision import SelfCollision
 
-    loaded = SelfCollision(rt.robot, rt.collision.margin, obb_meshes=False)
+    loaded = SelfCollision(rt.robot, rt.collision.margin, obb_meshes=False, certify=False)
     assert type(loaded.geom_model.geometryObjects[loaded.geom_model.getGeometryId("torso_0")].geometry).__name__ == "BVHModelOBBRSS"
     assert type(rt.collision.geom_model.geometryObjects[rt.collision.geom_model.getGeometryId("torso_0")].geometry).__name__ == "BVHModelOBB"
     seen = []
@@ -573,10 +573,10 @@ _HARD_BLENDS = {
 
 @pytest.fixture(scope="module")
 def loaded_meshes(rt):
-    """An independent checker: the meshes as Pinocchio loads them (OBBRSS), every pair."""
+    """An independent checker: the meshes as Pinocchio loads them (OBBRSS), every pair, coal alone (no certificate)."""
     from baxter_sim.collision import SelfCollision
 
-    return SelfCollision(rt.robot, rt.collision.margin, obb_meshes=False)
+    return SelfCollision(rt.robot, rt.collision.margin, obb_meshes=False, certify=False)
 
 
 def _assert_contact_free(rt, checker, q, resolution=0.005, skip_first=False):
