@@ -32,6 +32,7 @@ import numpy as np
 import pinocchio as pin
 
 from .robot import ARM_JOINTS, Baxter, arm_joint_names
+from .spherefit import bvh_mesh
 
 DEFAULT_MARGIN = 0.01  #: m; objects closer than this count as colliding
 #: coal's broad phase used by :meth:`SelfCollision.in_collision`: for Baxter's 41 objects the
@@ -64,14 +65,7 @@ def _as_obb_mesh(g):
     ``test_retarget.py``) in less time: Baxter's torso (9,159 triangles) and pedestal
     meshes made the per-frame check ~35% slower as OBBRSS on retargeted dataset frames.
     """
-    V = np.asarray(g.vertices(), dtype=float)
-    T = np.array([[t[0], t[1], t[2]] for t in (g.tri_indices(i) for i in range(g.num_tris))], dtype=np.int64)
-    mesh = coal.BVHModelOBB()
-    mesh.beginModel(len(T), len(V))
-    mesh.addVertices(V)
-    mesh.addTriangles(T)
-    mesh.endModel()
-    return mesh
+    return bvh_mesh(g, coal.BVHModelOBB)
 
 
 class SelfCollision:
@@ -226,10 +220,7 @@ class SelfCollision:
         clear = np.zeros(len(Q), dtype=bool)
         if self.spheres is not None and len(Q):
             ok = (Q[:, self._other_q] == self._other_neutral).all(axis=1)
-            if ok.all():
-                clear = ~self.spheres.uncertain_rows(Q[:, self._arm_q], self.margin if margin is None else margin)
-            elif ok.any():
-                clear[ok] = ~self.spheres.uncertain_rows(Q[ok][:, self._arm_q], self.margin if margin is None else margin)
+            clear[ok] = ~self.spheres.uncertain_rows(Q[ok][:, self._arm_q], self.margin if margin is None else margin)
             self.certified += int(clear.sum())
         return clear
 

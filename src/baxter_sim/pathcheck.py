@@ -15,7 +15,6 @@ from __future__ import annotations
 from typing import Callable
 
 import numpy as np
-
 import pinocchio as pin
 
 from .robot import JointLimits, load_baxter
@@ -181,7 +180,6 @@ class PathChecker:
         if a_near is None:
             self.points_checked += 1  # a repaired frame often is near
         prev_near = any_near = bool(flags[0])
-        near = prev_near
         for i in range(1, n + 1):
             near = bool(flags[i])
             if not known[i]:
@@ -213,10 +211,9 @@ class PathChecker:
         i = np.arange(len(leg)) - np.repeat(np.cumsum(n) - n, n) + 1
         pts = np.concatenate([frames[:1], frames[leg] + (i / n[leg])[:, None] * d[leg]])
         clear = self.collision.certified_clear(self.to_q(pts), self.near_margin)
-        out = np.empty(T, dtype=bool)
-        out[0] = clear[0]
-        out[1:] = np.logical_and.reduceat(clear[1:], np.cumsum(n) - n) if T > 1 else out[1:]
-        return out
+        if T == 1:
+            return clear
+        return np.concatenate([clear[:1], np.logical_and.reduceat(clear[1:], np.cumsum(n) - n)])
 
     def curve_hits(self, q: np.ndarray, v: np.ndarray, h: np.ndarray, deviation: float,
                    near: np.ndarray | None = None, stops: np.ndarray | None = None) -> np.ndarray:
@@ -252,6 +249,5 @@ class PathChecker:
         clear = np.split(self.collision.certified_clear(self.to_q(np.concatenate(pts)), self.margin),
                          np.cumsum([len(p) for p in pts])[:-1])
         for k, p, c in zip(todo, pts, clear):
-            if not c.all():
-                hits[k] = self.collision.collisions(self.to_q(p[~c]), self.margin, first=True).any()
+            hits[k] = any(self.collides(x) for x in p[~c])
         return hits

@@ -23,7 +23,7 @@ FIELD_VERSION = 2  #: part of the fields' cache key: raise it when :func:`distan
 #: m: the lower bounds of :func:`distance_bound` stop at this (a point farther from the mesh is bounded by it);
 #: past it an arm sphere (radius at most 7.4 cm, test_spheres.py) is clear of every margin the checks use (at most 2 cm)
 BOUND_CLAMP = 0.12
-#: m taken off every lower bound: float32 storage (~4e-9 m at 6 cm) and coal's distance tolerance (~1e-6 m)
+#: m taken off every lower bound: coal's distance tolerance (~1e-6 m; the float32 storage rounds down besides)
 BOUND_SLACK = 1e-5
 BOUND_VERSION = 1  #: part of the bounds' cache key: raise it when :func:`distance_bound` computes them differently
 #: the fields of the shipped URDF's meshes, built once (``python -m baxter_sim.build_fields``): building one takes
@@ -35,6 +35,17 @@ def _mesh_arrays(g) -> tuple[np.ndarray, np.ndarray]:
     V = np.asarray(g.vertices(), dtype=float)
     T = np.array([[t[0], t[1], t[2]] for t in (g.tri_indices(i) for i in range(g.num_tris))], dtype=np.int64)
     return V, T
+
+
+def bvh_mesh(g, kind):
+    """The triangles of coal BVH model ``g`` in a new hierarchy of class ``kind`` (e.g. ``coal.BVHModelOBB``)."""
+    V, T = _mesh_arrays(g)
+    mesh = kind()
+    mesh.beginModel(len(T), len(V))
+    mesh.addVertices(V)
+    mesh.addTriangles(T)
+    mesh.endModel()
+    return mesh
 
 
 def surface_samples(g, spacing: float, seed: int = 0) -> np.ndarray:
@@ -161,12 +172,7 @@ def _point_distances(g, P: np.ndarray) -> np.ndarray:
     import coal
 
     if not isinstance(g, coal.BVHModelOBBRSS):  # coal measures distances to OBBRSS hierarchies only
-        V, T = _mesh_arrays(g)
-        g = coal.BVHModelOBBRSS()
-        g.beginModel(len(T), len(V))
-        g.addVertices(V)
-        g.addTriangles(T)
-        g.endModel()
+        g = bvh_mesh(g, coal.BVHModelOBBRSS)
     point, at, mesh_at = coal.Sphere(1e-9), coal.Transform3s(), coal.Transform3s()
     req, res = coal.DistanceRequest(), coal.DistanceResult()
     out = np.empty(len(P))

@@ -28,11 +28,13 @@ the mesh check (lower bounds on each pair's distance) is :mod:`baxter_sim.certif
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pinocchio as pin
 
-from .robot import ARMS, arm_joint_names
 from .certify import _uncertain_pairs
+from .robot import ARMS, arm_joint_names
 from .sphere_kernels import _pair_gradients
 from .spherefit import ARM_BULGE, FIELD_ERROR, along_axis, distance_bound, distance_field
 
@@ -131,7 +133,7 @@ class SphereModel:
         self.fshape = np.array([f[5].shape for f in fields], dtype=np.int64).reshape(-1, 3)
         self.foff = np.cumsum([0] + [f[5].size for f in fields[:-1]]).astype(np.int64)
         #: the signed fields' values, float64 (the collision term's arithmetic), made at the first use of
-        #: :meth:`args` (the IK's): a checker that only certifies (the bridge's) does not hold them (20 MB)
+        #: :meth:`args` (the IK's): a checker that only certifies (the bridge's) holds only their float32 copy
         self._fvals = None
         self._field_values = [f[5] for f in fields]
         #: distance_bound's lower bounds, float32 as stored (the certificate reads them into float64: exact)
@@ -142,10 +144,8 @@ class SphereModel:
         bound_of, bounds = {}, []
         for oi, (kind_o, idx) in self.objects.items():
             if kind_o == "arm":
-                cs, rs = self.sc[idx], self.sr[idx]
-                mid = 0.5 * (cs.min(0) + cs.max(0))
                 bound_of[oi] = len(bounds)
-                bounds.append((self.sa[idx[0]], self.sj[idx[0]], *mid, float((np.linalg.norm(cs - mid, axis=1) + rs).max())))
+                bounds.append((self.sa[idx[0]], self.sj[idx[0]], *self._enclosing(idx)))
         pairs, kind, offset, obj_pair, groups = [], [], [], [], []
         for n, (A, B) in enumerate(collision.pairs):
             (ka, ia), (kb, ib) = self.objects[A], self.objects[B]
@@ -168,22 +168,20 @@ class SphereModel:
         for key in sorted({(int(b[0]), int(b[1])) for b in bounds}):
             idx = [i for i, (kind_o, ix) in self.objects.items() if kind_o == "arm" for i in ix
                    if (self.sa[i], self.sj[i]) == key]
-            cs, rs = self.sc[idx], self.sr[idx]
-            mid = 0.5 * (cs.min(0) + cs.max(0))
             link_of[key] = len(links)
-            links.append((*key, *mid, float((np.linalg.norm(cs - mid, axis=1) + rs).max())))
+            links.append((*key, *self._enclosing(idx)))
         self.links = np.array(links, dtype=float).reshape(-1, 6)
         obj_link = [link_of[(int(b[0]), int(b[1]))] for b in bounds]
+        # (link, mode, other link / body sphere / field) of each object pair; supers: [start, end) of ``order``, mode,
+        # link, other
         partner = [(obj_link[g[3]], int(g[2]), obj_link[g[4]] if g[2] == 0 else int(g[4])) for g in groups]
         order = sorted(range(len(groups)), key=lambda g: partner[g])
-        supers = []
-        for g in order:
-            if supers and supers[-1][5:] == [*partner[g]]:
-                supers[-1][1] += 1
-            else:
-                start = supers[-1][1] if supers else 0
-                supers.append([start, start + 1, partner[g][1], partner[g][0], partner[g][2], *partner[g]])
-        self.supers = np.array([u[:5] for u in supers], dtype=np.int64).reshape(-1, 5)
+        supers, start = [], 0
+        for (link, mode, other), members in itertools.groupby(order, key=lambda g: partner[g]):
+            n = len(list(members))
+            supers.append((start, start + n, mode, link, other))
+            start += n
+        self.supers = np.array(supers, dtype=np.int64).reshape(-1, 5)
         self.order = np.array(order, dtype=np.int64)
         self.gsuper = np.empty(len(groups), dtype=np.int64)  #: each object pair's entry of ``supers``
         for u, (a, b) in enumerate(self.supers[:, :2]):
@@ -202,6 +200,13 @@ class SphereModel:
                             self.groups, self.bounds, self.links, self.supers, self.order)
         self.uncertain(np.zeros(14), 0.0)  # compile or load the machine code now (the IK's: at its first use)
         self.uncertain_rows(np.zeros((1, 14)), 0.0)
+
+    def _enclosing(self, idx) -> tuple[float, float, float, float]:
+        """(centre (3 values), radius) of a sphere enclosing the arm spheres ``idx`` (all on one joint), in that
+        joint's frame, m."""
+        cs, rs = self.sc[idx], self.sr[idx]
+        mid = 0.5 * (cs.min(0) + cs.max(0))
+        return (*mid, float((np.linalg.norm(cs - mid, axis=1) + rs).max()))
 
     @property
     def fvals(self) -> np.ndarray:

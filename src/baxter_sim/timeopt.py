@@ -36,7 +36,7 @@ import numba
 import numpy as np
 from scipy.linalg import solve_banded
 
-from .timescale import TIME_SCALINGS as _HEURISTIC, scale_segments, segment_peaks
+from .timescale import TIME_SCALINGS as _HEURISTIC, hermite, scale_segments, segment_peaks
 
 #: the values of ``RetargetConfig.time_scaling``: "optimal" (:func:`optimal_segments`) or a method of
 #: :func:`~baxter_sim.timescale.scale_segments`
@@ -201,6 +201,9 @@ def _lengthen(q, v, h, vmax, amax) -> np.ndarray:
     return h
 
 
+_hermite = numba.njit(cache=True, nogil=True, inline="always")(hermite)  #: the one curve, compiled for scalars
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _overshoot_kernel(q, v, h, lower, upper, out):
     """:func:`_overshoot` into ``out`` (N-1, J), element by element in the same arithmetic as the array form it
@@ -225,8 +228,7 @@ def _overshoot_kernel(q, v, h, lower, upper, out):
                     s = -C / B if abs(B) > 0 else -1.0
                 if not (np.isfinite(s) and s > 0 and s < 1):
                     s = 0.0
-                s2, s3 = s * s, s * s * s
-                p = (2 * s3 - 3 * s2 + 1) * q0 + (s3 - 2 * s2 + s) * hh * v0 + (-2 * s3 + 3 * s2) * q1 + (s3 - s2) * hh * v1
+                p = _hermite(q0, q1, v0, v1, hh, s)
                 bad |= (p < lower[j] - 1e-9) or (p > upper[j] + 1e-9)
             out[k, j] = bad
 
