@@ -24,7 +24,23 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 # -- isolation: decided at import time, before any rclpy context exists ------------------
-_DOMAIN = os.environ.get("T2A_TEST_DOMAIN_ID") or str(random.Random(os.getpid() ^ int(time.time())).randint(1, 100))
+# Under pytest-xdist (setup.cfg runs two workers) the workers of one run share a random block of
+# domains, one each (PYTEST_XDIST_TESTRUNUID is the run's, PYTEST_XDIST_WORKER is "gw<k>"), so that
+# they never hear each other; a test's own further domains are offsets from its session's.
+
+
+def _session_domain() -> str:
+    if os.environ.get("T2A_TEST_DOMAIN_ID"):
+        return os.environ["T2A_TEST_DOMAIN_ID"]
+    run, worker = os.environ.get("PYTEST_XDIST_TESTRUNUID"), os.environ.get("PYTEST_XDIST_WORKER", "")
+    if run and worker.startswith("gw") and worker[2:].isdigit():
+        workers = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+        base = 1 + random.Random(run).randrange(max(1, 100 // workers)) * workers
+        return str(base + int(worker[2:]) % workers)
+    return str(random.Random(os.getpid() ^ int(time.time())).randint(1, 100))
+
+
+_DOMAIN = _session_domain()
 os.environ["ROS_DOMAIN_ID"] = _DOMAIN
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.pop("ROS_LOCALHOST_ONLY", None)  # deprecated in Jazzy; the range above replaces it

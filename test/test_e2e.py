@@ -408,8 +408,10 @@ def test_flood_of_200_sentences_newest_wins_bounded_memory_flat(suite):
         if lag > 0:
             time.sleep(lag)
     t_end = time.monotonic()
-    # a flood: 200 sentences at 200 Hz, paced by this process (on a loaded 2-core CI machine it took 1.8 s)
-    assert t_end - t0 < 3.0, f"publishing the flood took {t_end - t0:.2f} s"
+    # a flood: 200 sentences at 200 Hz, paced by this process (on a loaded 2-core CI machine it took 1.8 s;
+    # 3.05 s with another test file running beside it); at 50 a second or more it is still a flood, a hundred
+    # times what the suite performs
+    assert t_end - t0 < 4.0, f"publishing the flood took {t_end - t0:.2f} s"
     # settle: wait until the language node has answered the newest sentence and the pipeline is quiet
     suite.wait(lambda: suite.language_event(t0, sentences[-1]) is not None, 15, "the newest sentence's status")
     suite.wait(lambda: time.monotonic() - max(e[0] for e in suite.status) > 2.0, 30, "the suite to go quiet")
