@@ -36,6 +36,7 @@ from .interface import (BRIDGE_NODE, FINAL_STAGES, JOINT_STATES_LATEST_QOS, JOIN
                         PERFORM_ACTION, REASON_KEY, RELIABLE_QOS, RETARGET_NODE, STAGE_KEY, STATUS_READER_QOS,
                         STATUS_TOPIC, TRAJECTORY_TOPIC, Outcome, Stage, status_requests)
 from .rostime import duration_msg
+from .run import ReadOnDemand, take_all
 from .status import status_values
 
 #: s: how far ahead the hold of a cancel lies (a stop from the current setpoint over this time)
@@ -75,7 +76,10 @@ class PerformServer:
         limits = joint_limits()
         self._range = {n: (lo, hi) for n, lo, hi in zip(limits.names, limits.lower, limits.upper)}
         node.create_subscription(DiagnosticStatus, STATUS_TOPIC, self._on_status, STATUS_READER_QOS)
-        node.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_state, JOINT_STATES_LATEST_QOS)
+        # read on demand (a hold only): taken by the executor, the 100 Hz states cost the idle node 14% of a core
+        # and took the GIL from the generation thread
+        self._states = node.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_state,
+                                                JOINT_STATES_LATEST_QOS, callback_group=ReadOnDemand())
         self._hold_pub = node.create_publisher(JointTrajectory, TRAJECTORY_TOPIC, RELIABLE_QOS)
         node.create_timer(FEEDBACK_PERIOD_S, self._on_timer)
         self.server = ActionServer(node, action_cls, PERFORM_ACTION, execute_callback=self._execute,
@@ -165,6 +169,8 @@ class PerformServer:
 
     def _hold(self, g: _Goal) -> None:
         """Stop the robot where it is: a one-point trajectory at the latest joint state (no request id)."""
+        for msg in take_all(self._states):
+            self._on_state(msg)
         st = self._state
         if st is None or len(st.position) != len(st.name):
             self.node.get_logger().error(f"cannot stop the robot for canceled request {g.request}: no joint state "
