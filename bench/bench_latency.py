@@ -198,6 +198,7 @@ def run_round(side: str, src: Path, n: int, offset: int, args, domain: int, work
             follower.follow(o, args.timeout, until="motion")
             gen_ms = next((float(e.values["generation_ms"]) for e in o.events
                            if e.stage == "generated" and "generation_ms" in e.values), float("nan"))
+            gen = next((e for e in o.events if e.stage == "generated"), None)
             ret = next((e for e in o.events if e.stage == "retargeted"), None)
             ret_ms = next((float(m.group(1)) for m in [re.search(r"in ([0-9.]+) ms", ret.message if ret else "")] if m),
                           float("nan"))
@@ -215,6 +216,7 @@ def run_round(side: str, src: Path, n: int, offset: int, args, domain: int, work
                    **{f"{k}_ms": o.stages.get(k, float("nan")) * 1e3
                       for k in ("accepted", "generated", "retargeted", "executing")},
                    "generation_ms": gen_ms, "retarget_ms": ret_ms,
+                   "generation_cpu_ms": float(gen.values.get("generation_cpu_ms", "nan")) if gen else float("nan"),
                    "retarget_cpu_ms": float(ret.values.get("retarget_cpu_ms", "nan")) if ret else float("nan"),
                    "alone_ms": float("nan"), "alone_cpu_ms": float("nan"), **seg,
                    "check_ms": float(check) if check else float("nan")}
@@ -243,8 +245,8 @@ def summary(side: str, rows: list[dict]) -> dict:
     ok = [r for r in rows if r["ok"]]
     lat = [r["motion_ms"] for r in ok]
     med = {k: nanmedian([r[f"{k}_ms"] for r in ok])
-           for k in ("accepted", "generated", "retargeted", "executing", "generation", "retarget", "retarget_cpu",
-                     "alone", "alone_cpu")}
+           for k in ("accepted", "generated", "retargeted", "executing", "generation", "generation_cpu", "retarget",
+                     "retarget_cpu", "alone", "alone_cpu")}
     ratios = [r["retarget_ms"] / r["alone_ms"] for r in ok if np.isfinite(r["retarget_ms"] / r["alone_ms"])]
     s = dict(side=side, ok=len(ok), n=len(rows), p50=percentile(lat, 50), p95=percentile(lat, 95),
              max=max(lat, default=float("nan")), node_alone=float(np.median(ratios)) if ratios else float("nan"), **med)
@@ -252,7 +254,7 @@ def summary(side: str, rows: list[dict]) -> dict:
     print(f"  p50 {s['p50']:.1f} ms   p95 {s['p95']:.1f} ms   max {s['max']:.1f} ms")
     print("  median stage arrival after publishing: " + ", ".join(
         f"{k} {med[k]:.1f} ms" for k in ("accepted", "generated", "retargeted", "executing")) + f", first motion {s['p50']:.1f} ms")
-    print(f"  median work: generation {med['generation']:.1f} ms; retargeting inside the node {med['retarget']:.1f} ms "
+    print(f"  median work: generation {med['generation']:.1f} ms (thread CPU {med['generation_cpu']:.1f}); retargeting inside the node {med['retarget']:.1f} ms "
           f"(thread CPU {med['retarget_cpu']:.1f}), alone {med['alone']:.1f} ms (CPU {med['alone_cpu']:.1f}); "
           f"inside / alone, median per request: {s['node_alone']:.2f}")
     if ok and np.isfinite([r["language_ms"] for r in ok]).any():

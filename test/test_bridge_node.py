@@ -314,3 +314,61 @@ def test_a_100000_point_trajectory_is_refused_before_conversion_joint_states_and
         f"joint states stalled {gaps.max() * 1e3:.0f} ms, {(gaps > 0.03).sum()} times over 30 ms"
     assert rss1 - rss0 < 20, f"the bridge grew by {rss1 - rss0:.0f} MB"
     assert proc.alive()
+
+
+def _random_trajectory(rng, ragged: bool) -> JointTrajectory:
+    """A JointTrajectory of random content: names of every length, a stamp, a frame_id (a request tag, text, or
+    none); with ``ragged``, points whose positions, velocities, accelerations and effort have any lengths."""
+    msg = JointTrajectory()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = int(rng.integers(0, 2**31 - 1)), int(rng.integers(0, 10**9))
+    msg.header.frame_id = str(rng.choice(["", "request:ab-12", "base é", "x" * int(rng.integers(0, 9))]))
+    msg.joint_names = ["j" * int(rng.integers(1, 12)) for _ in range(int(rng.integers(0, 6)))]
+    j = len(msg.joint_names)
+    for _ in range(int(rng.integers(0, 7))):
+        pt = JointTrajectoryPoint()
+        size = (lambda: int(rng.integers(0, 5))) if ragged else (lambda: j)
+        pt.positions = rng.normal(size=size()).tolist()
+        pt.velocities = rng.normal(size=size()).tolist()
+        pt.accelerations = rng.normal(size=size() if ragged else 0).tolist()
+        pt.effort = rng.normal(size=size() if ragged else 0).tolist()
+        pt.time_from_start = Duration(sec=int(rng.integers(0, 100)), nanosec=int(rng.integers(0, 10**9)))
+        msg.points.append(pt)
+    return msg
+
+
+def test_the_bridges_trajectory_reader_reads_what_rclpy_reads_and_refuses_every_broken_message():
+    """read_trajectory (the bridge's reader of /baxter/joint_trajectory) against rclpy's deserialize_message:
+    the same request, stamp, names, positions, velocities (bit for bit) and times on 300 random messages, ragged
+    ones too; a ValueError for every truncation of a message and for counts the bytes cannot hold."""
+    from rclpy.serialization import serialize_message
+
+    from t2a_ros.convert import read_trajectory, trajectory_arrays, trajectory_request, trajectory_to_cdr
+    from t2a_ros.rostime import seconds
+
+    rng = np.random.default_rng(11)
+    for k in range(300):
+        msg = _random_trajectory(rng, ragged=k % 2 == 1)
+        got = read_trajectory(serialize_message(msg))
+        names, pos, vel, times = trajectory_arrays(msg)
+        assert got.request == trajectory_request(msg) and got.stamp == seconds(msg.header.stamp)
+        assert got.joint_names == names and got.times == times
+        for mine, theirs in ((got.positions, pos), (got.velocities, vel)):
+            assert [r.tolist() for r in mine] == theirs
+    from baxter_sim.trajectory import Trajectory
+
+    traj = Trajectory(("right_s0", "left_w2"), rng.normal(size=(3, 2)), rng.normal(size=(3, 2)), np.array([0.0, 0.5, 1.0]))
+    data = trajectory_to_cdr(traj, "ab-1")
+    assert read_trajectory(data).positions[2].tolist() == traj.positions[2].tolist()
+    for cut in range(len(data)):
+        with pytest.raises(ValueError):
+            read_trajectory(data[:cut])
+    off = 8  # the points' count, after the stamp, the frame_id and the names (CDR: from the header's end, 4-aligned)
+    for text in ("request:ab-1", *traj.joint_names):
+        off = (off + 3) // 4 * 4 + 4 + len(text) + 1
+        off += 4 if text.startswith("request:") else 0  # the names' count follows the frame_id
+    off = (off + 3) // 4 * 4
+    assert int.from_bytes(data[4 + off:8 + off], "little") == 3
+    huge = bytearray(data)
+    huge[4 + off:8 + off] = (2**31).to_bytes(4, "little")
+    with pytest.raises(ValueError, match="says 2147483648 points"):
+        read_trajectory(bytes(huge))

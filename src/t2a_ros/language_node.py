@@ -237,7 +237,7 @@ class LanguageNode(Node):
                                reason=str(exc))
             return
         self.status.report("accepted", "generating an action", request=request, sentence=sentence)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         try:
             z_seed = goal_seed if goal_seed is not None else None if seed < 0 else seed + self.requests
             res = self.model.generate_with_info(sentence, n, seed=z_seed)
@@ -245,7 +245,7 @@ class LanguageNode(Node):
             why = f"generation failed: {type(exc).__name__}: {exc}"
             self.status.report("failed", why, request=request, sentence=sentence, reason=why)
             return
-        ms = (time.perf_counter() - t0) * 1000
+        ms, cpu_ms = (time.perf_counter() - t0) * 1000, (time.thread_time() - c0) * 1000
         with self._lock:
             self.awaiting[request] = (time.monotonic(), sentence)
         self.pose_pub.publish(pose_sequence_to_msg(res.actions[0], request=request))
@@ -253,7 +253,7 @@ class LanguageNode(Node):
         with self._lock:
             self.animation, self.frame = pose_to_joints(res.actions).transpose(1, 0, 2, 3), 0
         self.animate()
-        extra = {"oov": ",".join(res.oov[0]), "generation_ms": f"{ms:.1f}", "samples": n, MODEL_KEY: self.model.kind,
+        extra = {"oov": ",".join(res.oov[0]), "generation_ms": f"{ms:.1f}", "generation_cpu_ms": f"{cpu_ms:.1f}", "samples": n, MODEL_KEY: self.model.kind,
                  RECEIVED_KEY: f"{received:.6f}", HANDED_KEY: f"{handed:.6f}"}
         unknown = res.oov[0]
         note = f"; words in no vocabulary, left out: {', '.join(unknown)}" if unknown else ""
