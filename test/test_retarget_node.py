@@ -13,8 +13,7 @@ from baxter_sim.robot import ARM_JOINTS, load_baxter
 from baxter_sim.timescale import segment_peaks
 from baxter_sim.trajectory import Trajectory
 from baxter_sim.validate import validate_trajectory
-from t2a_ros.convert import (msg_to_pose_sequence, pose_sequence_to_msg, trajectory_arrays, trajectory_header,
-                             trajectory_to_cdr, trajectory_to_msg)
+from t2a_ros.convert import msg_to_pose_sequence, pose_sequence_to_msg, trajectory_arrays, trajectory_to_msg
 
 
 def msg_to_trajectory(msg):
@@ -50,28 +49,6 @@ def test_convert_round_trip_and_errors():
     assert back.joint_names == ("right_s0", "right_s1")
     np.testing.assert_allclose(back.positions, traj.positions)
     np.testing.assert_allclose(back.times, traj.times)
-
-
-def test_the_nodes_serialized_trajectory_reads_back_as_the_message_bit_for_bit(_rclpy_session):
-    """trajectory_to_cdr (what the retarget node publishes) against rclpy's own (de)serialization: the message it
-    reads back equals trajectory_to_msg's, every double and nanosecond, for 1 to 338 points, any request tag and
-    joint names of every length (the CDR alignment of each field), and the bridge's header reader reads it."""
-    from rclpy.serialization import deserialize_message, serialize_message
-    from trajectory_msgs.msg import JointTrajectory
-
-    rng = np.random.default_rng(7)
-    for n, names in ((1, ARM_JOINTS), (2, ("a", "bb", "ccc")), (3, ("right_s0",)), (338, ARM_JOINTS)):
-        q, v = rng.normal(size=(n, len(names))), rng.normal(size=(n, len(names)))
-        q[0, 0] = np.nextafter(1.0, 2.0)  # the last bit counts
-        traj = Trajectory(tuple(names), q, v, np.cumsum(rng.uniform(1e-3, 3.3, n)))
-        for request in ("", "ab-1", "abcdef-12345678"):
-            data = trajectory_to_cdr(traj, request)
-            msg = trajectory_to_msg(traj, request)
-            back = deserialize_message(data, JointTrajectory)
-            assert back == msg, (n, names, request)
-            assert trajectory_header(data) == trajectory_header(serialize_message(msg)) == (request, len(names), n)
-            assert np.array_equal([list(p.positions) for p in back.points], q)
-            assert np.array_equal([list(p.velocities) for p in back.points], v)
 
 
 @pytest.fixture

@@ -80,13 +80,14 @@ from baxter_sim.safety import DEFAULT_TOLERANCES
 from baxter_sim.sim import BaxterSim, TrajectoryEvent
 from baxter_sim.validate import MAX_POINTS, TrajectoryError
 
+from rclpy.serialization import deserialize_message
 
 from .actions import action_type
-from .convert import MAX_TRAJECTORY_BYTES, TrajectoryData, read_trajectory, trajectory_header
+from .convert import MAX_TRAJECTORY_BYTES, trajectory_arrays, trajectory_header, trajectory_request
 from .interface import (BRIDGE_NODE, CLOCK_TOPIC, FOLLOW_JOINT_TRAJECTORY_ACTION, HANDED_KEY, JOINT_STATES_TOPIC,
                         PICKED_KEY, RECEIVED_KEY,
                         REQUEST_READER_QOS, SENTENCE_WAIT_S, TOPIC_QOS, TRAJECTORY_TOPIC, Outcome)
-from .rostime import time_msg
+from .rostime import seconds, time_msg
 from .run import LatestWork, release_freed_memory, spin_node
 from .status import SentenceBook, StatusReporter, SupersededReports
 
@@ -253,7 +254,7 @@ class BridgeNode(Node):
                                       f"{MAX_TRAJECTORY_BYTES}")
             if points > MAX_POINTS:
                 raise TrajectoryError(f"trajectory has {points} points; the limit is {MAX_POINTS}")
-            msg = read_trajectory(data)  # as deserialize_message would read it, in 1/3 of the time
+            msg = deserialize_message(data, JointTrajectory)
         except Exception as exc:  # refused before it is converted; a bad message never takes the node down
             why = str(exc) if isinstance(exc, TrajectoryError) else f"malformed trajectory: {exc}"
             self.status.report("rejected", f"trajectory rejected: {why}", reason=why, **self._request(request))
@@ -263,17 +264,18 @@ class BridgeNode(Node):
             return
         old = self.traj_work.put((msg, received))
         if old is not None:
-            request = old[0].request
-            self.superseded.add(request, self.sentences.sentence(request), msg.request)
+            request = trajectory_request(old[0])
+            self.superseded.add(request, self.sentences.sentence(request), trajectory_request(msg))
 
-    def _check_and_execute(self, item: tuple[TrajectoryData, float]) -> None:
+    def _check_and_execute(self, item: tuple[JointTrajectory, float]) -> None:
         msg, received = item
         picked = time.monotonic()
         # learn the sentence now (waiting at most SENTENCE_WAIT_S): the physics thread's reports only look it up
-        req = self._request(msg.request, wait=SENTENCE_WAIT_S)
+        req = self._request(trajectory_request(msg), wait=SENTENCE_WAIT_S)
         try:
-            traj = self.sim.validate(msg.joint_names, msg.positions, msg.velocities, msg.times)
-            stamp = msg.stamp
+            names, pos, vel, times = trajectory_arrays(msg)
+            traj = self.sim.validate(names, pos, vel, times)
+            stamp = seconds(msg.header.stamp)
             ahead = stamp - self._now() if stamp > 0 else 0.0
             if not ahead <= SCHEDULE_HORIZON:
                 raise TrajectoryError(f"stamped {ahead:.3f} s ahead (t={stamp:.3f} s); the horizon is "

@@ -11,14 +11,12 @@
   ``time_from_start``; a zero ``header.stamp`` means "start now"; ``header.frame_id``
   ``request:<id>`` names the request (:func:`trajectory_request`), empty for none.
   :func:`trajectory_header` reads the request and the number of points from the serialized message
-  (CDR) without converting it, so the bridge refuses an oversized trajectory before any conversion;
-  :func:`trajectory_to_cdr` writes the serialized message directly (what the retarget node publishes).
+  (CDR) without converting it, so the bridge refuses an oversized trajectory before any conversion.
 """
 
 from __future__ import annotations
 
 import struct
-from dataclasses import dataclass
 
 import numpy as np
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension
@@ -154,140 +152,3 @@ def trajectory_to_msg(traj: Trajectory, request: str = "") -> JointTrajectory:
         pts.append(pt)
     msg.points = pts
     return msg
-
-
-_CDR_LE = b"\x00\x01\x00\x00"  #: encapsulation header: plain CDR, little endian (what rclpy writes here)
-
-
-def trajectory_to_cdr(traj: Trajectory, request: str = "") -> bytes:
-    """The serialized (CDR) JointTrajectory of :func:`trajectory_to_msg`, for ``Publisher.publish``: rclpy
-    reads it back as that message, field for field and bit for bit (test_retarget_node checks it; rclpy's own
-    bytes differ only in what their padding holds and in 8 spare bytes a point at the end).
-
-    Written here because building the message takes about 4 ms for a 338-point trajectory on a 2-core
-    EPYC (a Python object per point and its Duration) and serializing it 1 ms more, against 0.8 ms for
-    these bytes."""
-    out = bytearray(_CDR_LE)
-
-    def align(n: int) -> None:  # CDR aligns to the offset from the end of the encapsulation header
-        out.extend(b"\0" * (-(len(out) - 4) % n))
-
-    def u32(x: int) -> None:
-        align(4)
-        out.extend(struct.pack("<I", x))
-
-    def string(text: str) -> None:
-        b = text.encode("utf-8")
-        u32(len(b) + 1)
-        out.extend(b + b"\0")
-
-    def doubles(a: np.ndarray) -> None:
-        u32(len(a))
-        if len(a):
-            align(8)
-            out.extend(a.tobytes())
-
-    out.extend(struct.pack("<iI", 0, 0))  # header.stamp: zero, start now
-    string(request_tag(request))
-    u32(len(traj.joint_names))
-    for name in traj.joint_names:
-        string(name)
-    q = np.ascontiguousarray(traj.positions, dtype="<f8")
-    v = np.ascontiguousarray(traj.velocities, dtype="<f8")
-    ns = [int(round(float(t) * 1e9)) for t in np.asarray(traj.times, float)]  # as duration_msg rounds
-    u32(len(q))
-    for k in range(len(q)):
-        doubles(q[k])
-        doubles(v[k])
-        u32(0)  # accelerations
-        u32(0)  # effort
-        sec, nsec = divmod(ns[k], 1_000_000_000)
-        out.extend(struct.pack("<iI", sec, nsec))
-    return bytes(out)
-
-
-@dataclass
-class TrajectoryData:
-    """What the bridge takes from a serialized JointTrajectory (:func:`read_trajectory`): the request id
-    (``header.frame_id``), ``header.stamp`` in s, and :func:`trajectory_arrays`' names, positions and
-    velocities per point (float64 arrays; accelerations and effort are read past, as there) and times (s)."""
-
-    request: str
-    stamp: float
-    joint_names: list[str]
-    positions: list[np.ndarray]
-    velocities: list[np.ndarray]
-    times: list[float]
-
-
-def read_trajectory(data: bytes) -> TrajectoryData:
-    """A serialized (CDR) JointTrajectory read as rclpy's ``deserialize_message`` and then
-    :func:`trajectory_request`, ``header.stamp`` and :func:`trajectory_arrays` would read it
-    (test_bridge_node checks it on valid and broken messages), or ValueError naming what is malformed.
-    Written here because ``deserialize_message`` takes about 3.7 ms for a 338-point trajectory on a
-    2-core EPYC (a Python object per point), in the bridge's executor, before any check."""
-    if len(data) < 4 or data[0] != 0 or data[1] not in (0, 1):
-        raise ValueError("not a CDR-serialized message (bad encapsulation header)")
-    order = "<" if data[1] == 1 else ">"
-    u32, stamp_fmt, f8 = struct.Struct(order + "I"), struct.Struct(order + "iI"), np.dtype(order + "f8")
-    body = memoryview(data)[4:]
-    n = len(body)
-    truncated = "serialized trajectory is truncated"
-    off = 0
-
-    def count() -> int:
-        nonlocal off
-        off = (off + 3) & ~3
-        if off + 4 > n:
-            raise ValueError(truncated)
-        (value,) = u32.unpack_from(body, off)
-        off += 4
-        return value
-
-    def string() -> str:
-        nonlocal off
-        size = count()
-        if size == 0 or off + size > n or body[off + size - 1] != 0:
-            raise ValueError("serialized trajectory has a malformed string")
-        text = bytes(body[off:off + size - 1]).decode("utf-8")
-        off += size
-        return text
-
-    def pair() -> tuple[int, int]:
-        nonlocal off
-        off = (off + 3) & ~3
-        if off + 8 > n:
-            raise ValueError(truncated)
-        value = stamp_fmt.unpack_from(body, off)
-        off += 8
-        return value
-
-    sec, nsec = pair()
-    request = request_of_tag(string())
-    names = [string() for _ in range(_bounded(count(), n, "joint names"))]
-    empty = np.empty(0)
-    positions, velocities, times = [], [], []
-    for _ in range(_bounded(count(), n, "points")):
-        seqs = []
-        for _ in range(4):  # positions, velocities, accelerations, effort
-            m = count()
-            if m == 0:
-                seqs.append(empty)
-                continue
-            off = (off + 7) & ~7
-            if m > (n - off) // 8:
-                raise ValueError(truncated)
-            seqs.append(np.frombuffer(body, f8, m, off))
-            off += 8 * m
-        positions.append(seqs[0])
-        velocities.append(seqs[1])
-        s_, ns_ = pair()
-        times.append(s_ + ns_ * 1e-9)
-    return TrajectoryData(request, sec + nsec * 1e-9, names, positions, velocities, times)
-
-
-def _bounded(k: int, n: int, what: str) -> int:
-    """A sequence length ``k`` that ``n`` bytes can hold (4 bytes an element at least), else ValueError."""
-    if k > n // 4:
-        raise ValueError(f"serialized trajectory says {k} {what} in {n} bytes")
-    return k

@@ -40,7 +40,7 @@ from trajectory_msgs.msg import JointTrajectory
 from baxter_sim.retarget import (ACCELERATION_LIMIT_RANGE, VELOCITY_SAFETY_RANGE, BlendRoute, RetargetConfig,
                                  Retargeter, check_limits)
 from t2a_model.pose import NUM_BONES, NUM_FRAMES
-from t2a_ros.convert import msg_to_pose_sequence, pose_sequence_request, trajectory_to_cdr
+from t2a_ros.convert import msg_to_pose_sequence, pose_sequence_request, trajectory_to_msg
 from t2a_ros.interface import (BRIDGE_NODE, HANDED_KEY, JOINT_STATES_LATEST_QOS, JOINT_STATES_TOPIC, POSE_TOPIC, RELIABLE_QOS,
                                RECEIVED_KEY, REQUEST_READER_QOS, RETARGET_NODE, SENTENCE_WAIT_S, TRAJECTORY_TOPIC)
 from t2a_ros.run import LatestWork, ReadOnDemand, spin_node, subscribes, take_all
@@ -191,7 +191,7 @@ class RetargetNode(Node):
             self.status.report("failed", why, reason=why, request=request, sentence=sentence)
             return
         traj, route = res.trajectory, res.blend_route
-        self.pub.publish(trajectory_to_cdr(traj, request=request))  # serialized here: 0.8 ms, not 5
+        self.pub.publish(trajectory_to_msg(traj, request=request))
         handed = time.monotonic()
         state_note = ""
         if bad_state:
