@@ -58,7 +58,7 @@ def main() -> None:
     ap.add_argument("--ref", default=REFERENCE, help="the reference commit")
     a = ap.parse_args()
     if a.generated:
-        cs, src = generated_actions(a.generated), f"{20 * a.generated} generated actions"
+        cs, src = [a_ for _, a_ in generated_actions(a.generated)], f"{20 * a.generated} generated actions"
     elif a.hard:
         from baxter_sim.retarget import Retargeter
         from t2a_model.data import load_dataset

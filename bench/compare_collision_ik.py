@@ -130,8 +130,8 @@ def main(argv=None) -> int:
 
         from measure_retarget_dataset import generated_actions
 
-        sets[f"generated ({a.generated} x 20)"] = [SimpleNamespace(clip_id=f"g{i}", action=x)
-                                                   for i, x in enumerate(generated_actions(a.generated))]
+        sets[f"generated ({a.generated} x 20)"] = [SimpleNamespace(clip_id=label, action=x)
+                                                   for label, x in generated_actions(a.generated)]
     for title, cs in sets.items():
         cs = cs[:a.limit] if a.limit else cs
         for rt in (new, ref):

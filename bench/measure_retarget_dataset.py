@@ -115,11 +115,12 @@ def hard_set(clips, ik: BoneIK, col: SelfCollision, every: int = 10, extra: int 
     return named + [c for _, _, c in counts[:extra]]
 
 
-def generated_actions(n: int) -> list[np.ndarray]:
+def generated_actions(n: int) -> list[tuple[str, np.ndarray]]:
+    """(label, action): n samples of each of SENTENCES, sentence i with seed i."""
     from t2a_model import Text2Action  # torch: only here, never in baxter_sim
 
     model = Text2Action.load()
-    return [a for i, s in enumerate(SENTENCES) for a in model.generate(s, n, seed=i)]
+    return [(f"'{s}' #{k}", a) for i, s in enumerate(SENTENCES) for k, a in enumerate(model.generate(s, n, seed=i))]
 
 
 def reference_tree(commit: str) -> Path:
@@ -223,6 +224,7 @@ class Tally:
         self.path_contact_samples = self.path_contact_traj = self.path_samples = 0
         self.cos, self.slow, self.ms, self.paths, self.worst = [], [], [], [], []
         self.frozen = 0
+        self.frozen_labels: list[str] = []  #: which actions froze (clip ids, generated sentence #seed)
         self.routes: dict[str, int] = {}
         self.blend_s, self.blend_contact = [], 0
 
@@ -236,7 +238,7 @@ class Tally:
                                          per_segment=10)
             self.blend_contact += any(self.col.in_collision(self.rt.ik.full_q(x), margin=0.0) for x in qb)
 
-    def add(self, action: np.ndarray, r: dict) -> None:
+    def add(self, action: np.ndarray, r: dict, label: str = "") -> None:
         rt, col, lim = self.rt, self.col, self.lim
         self.ms.append(r["ms"])
         q, v, t = r["positions"], r["velocities"], r["times"]
@@ -256,7 +258,10 @@ class Tally:
         self.cos.extend((links * bones).sum(-1).ravel())
         self.frames += len(q)
         self.colliding += sum(col.in_collision_exhaustive(rt.ik.full_q(x)) for x in q)
-        self.frozen += bool(np.any((swing(bones) > 30.0) & (swing(links) < 10.0)))
+        frozen = bool(np.any((swing(bones) > 30.0) & (swing(links) < 10.0)))
+        self.frozen += frozen
+        if frozen:
+            self.frozen_labels.append(label)
         _, qd, _, _ = hermite_sample(t, q, v, per_segment=10)
         hits = sum(col.in_collision(rt.ik.full_q(x), margin=0.0) for x in qd)
         self.path_contact_samples += hits
@@ -275,7 +280,7 @@ class Tally:
             "frames_repaired": self.repaired, "frames_in_collision": int(self.colliding),
             "frames_brought_to_rest": int(self.rest_knots),
             "path_samples_in_contact": int(self.path_contact_samples), "path_samples": int(self.path_samples),
-            "trajectories_with_path_contact": int(self.path_contact_traj), "frozen_actions": int(self.frozen),
+            "trajectories_with_path_contact": int(self.path_contact_traj), "frozen_actions": int(self.frozen), "frozen_which": list(self.frozen_labels),
             "cosine_mean": float(cos.mean()), "cosine_p10": float(np.percentile(cos, 10)),
             "slowdown_p50": float(np.median(self.slow)), "slowdown_p90": float(np.percentile(self.slow, 90)),
             "retarget_ms_p50": float(np.median(self.ms)), "retarget_ms_p95": float(np.percentile(self.ms, 95)),
@@ -290,7 +295,9 @@ def rows(f: dict, ref: dict) -> list[tuple[str, str]]:
     return [
         ("actions / frames", f"{f['actions']} / {f['frames']}"),
         ("cosine mean / p10", f"{f['cosine_mean']:.4f} / {f['cosine_p10']:.4f}"),
-        ("frozen (bone > 30 deg, link < 10 deg)", str(f["frozen_actions"])),
+        ("frozen (bone > 30 deg, link < 10 deg)", str(f["frozen_actions"])
+         + (f" ({', '.join(f['frozen_which'][:4])}{', ...' if len(f['frozen_which']) > 4 else ''})"
+            if f["frozen_which"] else "")),
         ("exceeding pos / peaks / 1 ms / any", "{position} / {peaks} / {1 ms} / {any}".format(**ex)),
         ("largest limit ratio, 1 ms samples", f"{f['largest_1ms_limit_ratio']:.6f}"),
         ("frames in collision (coal, every pair)", str(f["frames_in_collision"])),
@@ -381,13 +388,13 @@ def main(argv=None) -> int:
     sets = {}
     for s in a.sets.split(","):
         if s == "clips":
-            sets[f"dataset clips (every {a.every})"] = [c.action for c in clips[:: a.every]]
+            sets[f"dataset clips (every {a.every})"] = [(c.clip_id, c.action) for c in clips[:: a.every]]
         elif s == "generated":
             sets[f"generated ({len(SENTENCES)} sentences x {a.generated})"] = generated_actions(a.generated)
         elif s == "hard":
             hard = hard_set(all_clips, rt.ik, rt.collision)
             print("hard clips: " + " ".join(c.clip_id for c in hard))
-            sets[f"hard clips ({len(hard)})"] = [c.action for c in hard]
+            sets[f"hard clips ({len(hard)})"] = [(c.clip_id, c.action) for c in hard]
         else:
             ap.error(f"unknown set {s!r}")
     # the independent check: coal on every pair, on the meshes as Pinocchio loads them (OBBRSS)
@@ -395,15 +402,15 @@ def main(argv=None) -> int:
     topp = Toppra(lim["max_velocity"], lim["max_acceleration"], lim["frame_dt"]) if not a.no_toppra else None
     print(f"CPU: {cpu_name()}; reference {a.ref} ({names[f'ref {a.ref}']}) and this tree ({REPO}), interleaved")
     for w in workers.values():
-        w.retarget(next(iter(sets.values()))[0])  # warm-up (numba, caches)
+        w.retarget(next(iter(sets.values()))[0][1])  # warm-up (numba, caches)
     res, t_all = {}, time.perf_counter()
     for title, actions in sets.items():
         tallies = {n: Tally(rt, col, w.limits) for n, w in workers.items()}
         prev = {n: None for n in workers}
-        for act in actions:  # interleaved: both retargeters see the same machine load
+        for label, act in actions:  # interleaved: both retargeters see the same machine load
             for n, w in workers.items():
                 r = w.retarget(act)
-                tallies[n].add(act, r)
+                tallies[n].add(act, r, label)
                 if a.blends and prev[n] is not None:
                     tallies[n].add_blend(w.retarget(act, start=prev[n]))
                 prev[n] = r["positions"][-1]
