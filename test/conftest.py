@@ -24,7 +24,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 # -- isolation: decided at import time, before any rclpy context exists ------------------
-# Under pytest-xdist (setup.cfg runs two workers) the workers of one run share a random block of
+# Under pytest-xdist (pyproject.toml runs two workers) the workers of one run share a random block of
 # domains, one each (PYTEST_XDIST_TESTRUNUID is the run's, PYTEST_XDIST_WORKER is "gw<k>"), so that
 # they never hear each other; a test's own further domains are offsets from its session's.
 
@@ -166,3 +166,20 @@ def launch(tmp_path):
 
     yield _launch
     stop_all(started)
+
+
+#: the test modules that start nodes, a real-time simulation or the suite: under pytest-xdist (``--dist loadgroup``)
+#: they are one group, run one after another on one worker, beside the other modules (one group each: the model,
+#: the retargeter, the data) on the other. Two of them at once on a 2-core CPU missed real time: with one file a
+#: worker, a CI run failed three tracking tests (test_e2e's, two of test_follow_action's) that pass alone.
+ROBOT_MODULES = frozenset({
+    "test_blas", "test_bridge_node", "test_bridge_safety", "test_console_scripts", "test_e2e", "test_follow_action",
+    "test_language_node", "test_netns", "test_perform_action", "test_record", "test_render", "test_requests",
+    "test_retarget_node", "test_ros_isolation", "test_say", "test_sim", "test_viewer",
+})
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        module = item.path.stem
+        item.add_marker(pytest.mark.xdist_group("robot" if module in ROBOT_MODULES else module))
