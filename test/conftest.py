@@ -172,10 +172,11 @@ def launch(tmp_path):
 #: they are one group, run one after another on one worker, beside the other modules (one group each: the model,
 #: the retargeter, the data) on the other. Two of them at once on a 2-core CPU missed real time: with one file a
 #: worker, a CI run failed three tracking tests (test_e2e's, two of test_follow_action's) that pass alone.
+#: (The language node's, the BLAS threads', the console scripts' and the domain isolation's modules start nodes but
+#: no simulation, and time nothing: they run on the other worker.)
 ROBOT_MODULES = frozenset({
-    "test_blas", "test_bridge_node", "test_bridge_safety", "test_console_scripts", "test_e2e", "test_follow_action",
-    "test_language_node", "test_netns", "test_perform_action", "test_record", "test_render", "test_requests",
-    "test_retarget_node", "test_ros_isolation", "test_say", "test_sim", "test_viewer",
+    "test_bridge_node", "test_bridge_safety", "test_e2e", "test_follow_action", "test_netns", "test_perform_action",
+    "test_record", "test_render", "test_requests", "test_retarget_node", "test_say", "test_sim", "test_viewer",
 })
 
 
