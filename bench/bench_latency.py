@@ -196,8 +196,6 @@ def run_round(side: str, src: Path, n: int, offset: int, args, domain: int, work
             start = dict(zip(follower.joint_names, follower.last.tolist()))
             o = follower.send(sentence, seed=SEED + offset + i)  # the same draws on both sides (with the action)
             follower.follow(o, args.timeout, until="motion")
-            gen_ms = next((float(e.values["generation_ms"]) for e in o.events
-                           if e.stage == "generated" and "generation_ms" in e.values), float("nan"))
             gen = next((e for e in o.events if e.stage == "generated"), None)
             ret = next((e for e in o.events if e.stage == "retargeted"), None)
             ret_ms = next((float(m.group(1)) for m in [re.search(r"in ([0-9.]+) ms", ret.message if ret else "")] if m),
@@ -215,8 +213,9 @@ def run_round(side: str, src: Path, n: int, offset: int, args, domain: int, work
                    "motion_ms": (o.first_motion or float("nan")) * 1e3,
                    **{f"{k}_ms": o.stages.get(k, float("nan")) * 1e3
                       for k in ("accepted", "generated", "retargeted", "executing")},
-                   "generation_ms": gen_ms, "retarget_ms": ret_ms,
-                   "generation_cpu_ms": float(gen.values.get("generation_cpu_ms", "nan")) if gen else float("nan"),
+                   **{f"generation{k}_ms": float(gen.values.get(f"generation{k}_ms", "nan")) if gen else float("nan")
+                      for k in ("", "_cpu")},
+                   "retarget_ms": ret_ms,
                    "retarget_cpu_ms": float(ret.values.get("retarget_cpu_ms", "nan")) if ret else float("nan"),
                    "alone_ms": float("nan"), "alone_cpu_ms": float("nan"), **seg,
                    "check_ms": float(check) if check else float("nan")}
@@ -254,8 +253,8 @@ def summary(side: str, rows: list[dict]) -> dict:
     print(f"  p50 {s['p50']:.1f} ms   p95 {s['p95']:.1f} ms   max {s['max']:.1f} ms")
     print("  median stage arrival after publishing: " + ", ".join(
         f"{k} {med[k]:.1f} ms" for k in ("accepted", "generated", "retargeted", "executing")) + f", first motion {s['p50']:.1f} ms")
-    print(f"  median work: generation {med['generation']:.1f} ms (thread CPU {med['generation_cpu']:.1f}); retargeting inside the node {med['retarget']:.1f} ms "
-          f"(thread CPU {med['retarget_cpu']:.1f}), alone {med['alone']:.1f} ms (CPU {med['alone_cpu']:.1f}); "
+    print(f"  median work: generation {med['generation']:.1f} ms (thread CPU {med['generation_cpu']:.1f}); "
+          f"retargeting inside the node {med['retarget']:.1f} ms (thread CPU {med['retarget_cpu']:.1f}), alone {med['alone']:.1f} ms (CPU {med['alone_cpu']:.1f}); "
           f"inside / alone, median per request: {s['node_alone']:.2f}")
     if ok and np.isfinite([r["language_ms"] for r in ok]).any():
         print("  median segments (nodes' timestamps): " + ", ".join(

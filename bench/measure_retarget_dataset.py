@@ -223,8 +223,7 @@ class Tally:
         self.frames = self.colliding = self.repaired = self.rest_knots = 0
         self.path_contact_samples = self.path_contact_traj = self.path_samples = 0
         self.cos, self.slow, self.ms, self.paths, self.worst = [], [], [], [], []
-        self.frozen = 0
-        self.frozen_labels: list[str] = []  #: which actions froze (clip ids, generated sentence #seed)
+        self.frozen: list[str] = []  #: the actions that froze (clip ids; a generated one as 'sentence' #sample)
         self.routes: dict[str, int] = {}
         self.blend_s, self.blend_contact = [], 0
 
@@ -258,10 +257,8 @@ class Tally:
         self.cos.extend((links * bones).sum(-1).ravel())
         self.frames += len(q)
         self.colliding += sum(col.in_collision_exhaustive(rt.ik.full_q(x)) for x in q)
-        frozen = bool(np.any((swing(bones) > 30.0) & (swing(links) < 10.0)))
-        self.frozen += frozen
-        if frozen:
-            self.frozen_labels.append(label)
+        if np.any((swing(bones) > 30.0) & (swing(links) < 10.0)):
+            self.frozen.append(label)
         _, qd, _, _ = hermite_sample(t, q, v, per_segment=10)
         hits = sum(col.in_collision(rt.ik.full_q(x), margin=0.0) for x in qd)
         self.path_contact_samples += hits
@@ -280,7 +277,8 @@ class Tally:
             "frames_repaired": self.repaired, "frames_in_collision": int(self.colliding),
             "frames_brought_to_rest": int(self.rest_knots),
             "path_samples_in_contact": int(self.path_contact_samples), "path_samples": int(self.path_samples),
-            "trajectories_with_path_contact": int(self.path_contact_traj), "frozen_actions": int(self.frozen), "frozen_which": list(self.frozen_labels),
+            "trajectories_with_path_contact": int(self.path_contact_traj), "frozen_actions": len(self.frozen),
+            "frozen_which": list(self.frozen),
             "cosine_mean": float(cos.mean()), "cosine_p10": float(np.percentile(cos, 10)),
             "slowdown_p50": float(np.median(self.slow)), "slowdown_p90": float(np.percentile(self.slow, 90)),
             "retarget_ms_p50": float(np.median(self.ms)), "retarget_ms_p95": float(np.percentile(self.ms, 95)),

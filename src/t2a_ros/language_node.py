@@ -253,8 +253,8 @@ class LanguageNode(Node):
         with self._lock:
             self.animation, self.frame = pose_to_joints(res.actions).transpose(1, 0, 2, 3), 0
         self.animate()
-        extra = {"oov": ",".join(res.oov[0]), "generation_ms": f"{ms:.1f}", "generation_cpu_ms": f"{cpu_ms:.1f}", "samples": n, MODEL_KEY: self.model.kind,
-                 RECEIVED_KEY: f"{received:.6f}", HANDED_KEY: f"{handed:.6f}"}
+        extra = {"oov": ",".join(res.oov[0]), "generation_ms": f"{ms:.1f}", "generation_cpu_ms": f"{cpu_ms:.1f}",
+                 "samples": n, MODEL_KEY: self.model.kind, RECEIVED_KEY: f"{received:.6f}", HANDED_KEY: f"{handed:.6f}"}
         unknown = res.oov[0]
         note = f"; words in no vocabulary, left out: {', '.join(unknown)}" if unknown else ""
         foreign = mostly_unfamiliar(res.tokens[0], res.unfamiliar[0])
